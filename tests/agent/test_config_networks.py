@@ -1,23 +1,20 @@
-"""DDPGConfig mirrors the run-config schema; actor/critic follow the paper's Figure 2."""
+"""The agent's config is the run config's ``AgentConfig``; actor/critic follow the paper's
+Figure 2."""
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
+import pydantic
 import pytest
 import torch
 
-from torcs_lab.agent import DDPGConfig, NoiseConfig
 from torcs_lab.agent.networks import Actor, Critic
-from torcs_lab.experiments.schema import Agent, Noise
+from torcs_lab.common.config import AgentConfig, NoiseConfig, RunConfig
 
 
-def test_defaults_match_schema_defaults() -> None:
-    assert DDPGConfig.from_schema(Agent()) == DDPGConfig()
-    assert [f.name for f in dataclasses.fields(DDPGConfig)] == list(Agent.model_fields)
-    assert [f.name for f in dataclasses.fields(NoiseConfig)] == list(Noise.model_fields)
-    c = DDPGConfig()
+def test_defaults_are_the_papers() -> None:
+    c = AgentConfig()
+    assert RunConfig().agent == c
     assert (c.gamma, c.tau, c.actor_lr, c.critic_lr, c.batch_size, c.buffer_size) == \
         (0.99, 0.001, 1e-4, 1e-3, 32, 100_000)
     assert c.actor_hidden == [300, 400] and c.critic_hidden == [300, 600]
@@ -25,28 +22,30 @@ def test_defaults_match_schema_defaults() -> None:
     assert c.noise.sigma == [0.3, 0.1, 0.05] and c.noise.decay_steps == 100_000
 
 
-def test_from_schema_carries_values() -> None:
-    a = Agent(gamma=0.9, norm="batch", activation="selu",
-              noise=Noise(kind="param", sigma=[0.2], param_target_distance=0.3))
-    c = DDPGConfig.from_schema(a)
-    assert c.gamma == 0.9 and c.norm == "batch" and c.activation == "selu"
-    assert c.noise.kind == "param" and c.noise.sigma == [0.2]
-    assert c.noise.param_target_distance == 0.3
-    assert DDPGConfig.from_dict(c.to_dict()) == c
+def test_round_trip_through_json() -> None:
+    a = AgentConfig(gamma=0.9, norm="batch", activation="selu",
+                    noise=NoiseConfig(kind="param", sigma=0.2, param_target_distance=0.3))
+    assert a.noise.sigma == [0.2]  # one number: one value for every action dim
+    assert AgentConfig.model_validate(a.model_dump(mode="json")) == a
 
 
-@pytest.mark.parametrize("kw,word", [
-    ({"norm": "group"}, "agent.norm"), ({"activation": "gelu"}, "agent.activation"),
-    ({"critic_hidden": [300]}, "agent.critic_hidden"), ({"tau": 0.0}, "agent.tau"),
+@pytest.mark.parametrize("kw,field", [
+    ({"norm": "group"}, "norm"), ({"activation": "gelu"}, "activation"),
+    ({"critic_hidden": [300]}, "critic_hidden"), ({"tau": 0.0}, "tau"),
+    ({"actor_hidden": []}, "actor_hidden"), ({"batch_size": 0}, "batch_size"),
 ])
-def test_bad_values_name_the_key(kw: dict, word: str) -> None:
-    with pytest.raises(ValueError, match=word):
-        DDPGConfig(**kw)
+def test_bad_values_name_the_key(kw: dict, field: str) -> None:
+    with pytest.raises(pydantic.ValidationError) as e:
+        AgentConfig(**kw)
+    assert [err["loc"][0] for err in e.value.errors()] == [field]
 
 
 def test_noise_errors_and_broadcast() -> None:
-    with pytest.raises(ValueError, match="agent.noise.kind"):
+    with pytest.raises(pydantic.ValidationError) as e:
         NoiseConfig(kind="pink")
+    assert e.value.errors()[0]["loc"] == ("kind",)
+    with pytest.raises(pydantic.ValidationError, match="must be >= 0"):
+        NoiseConfig(sigma=[0.1, -0.2, 0.1])
     n = NoiseConfig(sigma=[0.2])
     assert n.per_dim("sigma", 3) == [0.2, 0.2, 0.2]
     with pytest.raises(ValueError, match="agent.noise.theta has 3 values"):

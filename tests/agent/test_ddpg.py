@@ -14,8 +14,10 @@ import numpy as np
 import pytest
 import torch
 
-from torcs_lab.agent import TORCS_OUTPUT_ACTIVATIONS, DDPGAgent, DDPGConfig, NoiseConfig
+from torcs_lab.agent import DDPGAgent
 from torcs_lab.agent.fast_update import _grad_views
+from torcs_lab.common.config import AgentConfig, NoiseConfig
+from torcs_lab.common.control import OUTPUT_ACTIVATIONS
 
 LOW = np.array([-1.0, 0.0, 0.0], np.float32)
 HIGH = np.array([1.0, 1.0, 1.0], np.float32)
@@ -45,16 +47,16 @@ class StandInEnv:
         return self.x.copy(), r, terminated, (not terminated and self.t >= 25)
 
 
-def small_config(**kw: object) -> DDPGConfig:
+def small_config(**kw: object) -> AgentConfig:
     base: dict[str, object] = dict(actor_hidden=[32, 24], critic_hidden=[32, 24], batch_size=16,
                                    buffer_size=500, warmup_steps=40, tau=0.01)
     base.update(kw)
-    return DDPGConfig(**base)  # type: ignore[arg-type]
+    return AgentConfig(**base)  # type: ignore[arg-type]
 
 
-def make_agent(cfg: DDPGConfig | None = None, seed: int = 0, impl: str = "fused") -> DDPGAgent:
+def make_agent(cfg: AgentConfig | None = None, seed: int = 0, impl: str = "fused") -> DDPGAgent:
     return DDPGAgent(OBS, LOW, HIGH, cfg or small_config(),
-                     output_activations=TORCS_OUTPUT_ACTIVATIONS, seed=seed, update_impl=impl)
+                     output_activations=OUTPUT_ACTIVATIONS, seed=seed, update_impl=impl)
 
 
 def grads(agent: DDPGAgent, net: torch.nn.Module) -> list[torch.Tensor]:
@@ -270,5 +272,5 @@ def test_device_and_shape_errors() -> None:
     with pytest.raises(ValueError, match="output_activations"):
         DDPGAgent(OBS, LOW, HIGH, output_activations=("tanh",))
     with pytest.raises(ValueError, match="agent.noise.sigma has 2 values"):
-        DDPGAgent(OBS, LOW, HIGH, DDPGConfig(noise=NoiseConfig(sigma=[0.1, 0.2])))
+        DDPGAgent(OBS, LOW, HIGH, AgentConfig(noise=NoiseConfig(sigma=[0.1, 0.2])))
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from torcs_lab.agent import ObservationBuilder
-from torcs_lab.experiments.schema import Sensors
+from torcs_lab.common.config import Sensors
 
 
 def scr_obs(track: np.ndarray | None = None) -> dict[str, np.ndarray]:

@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 from torcs_lab import db
 from torcs_lab.cli import app
-from torcs_lab.training.api import EvaluationRecord
+from torcs_lab.common.records import EvaluationRecord
 
 runner = CliRunner()
 COMMANDS = ["run", "queue", "worker", "runs", "show", "compare", "report", "export", "cancel"]

@@ -7,10 +7,10 @@ from pathlib import Path
 import pytest
 
 from torcs_lab import db
+from torcs_lab.common.config import RunConfig
+from torcs_lab.common.records import EpisodeRecord, EvaluationRecord
 from torcs_lab.experiments.loader import PlannedRun
 from torcs_lab.experiments.queue import queue_runs
-from torcs_lab.experiments.schema import RunConfig
-from torcs_lab.training.api import EpisodeRecord, EvaluationRecord
 
 
 @pytest.fixture

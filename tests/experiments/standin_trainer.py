@@ -16,8 +16,8 @@ import os
 import random
 import time
 
-from torcs_lab.experiments.schema import RunConfig, scheduled_value
-from torcs_lab.training.api import EpisodeRecord, RunContext
+from torcs_lab.common.config import RunConfig, scheduled_value
+from torcs_lab.common.records import EpisodeRecord, RunContext
 
 CHECKPOINT = "standin-checkpoint.json"
 

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
+from torcs_lab.common.config import LinearSchedule
 from torcs_lab.experiments.loader import ConfigError, deep_merge, load_experiments
-from torcs_lab.experiments.schema import LinearSchedule
 from torcs_lab.paths import REPO_ROOT
 from torcs_lab.torcs.tracks import track_names
 

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from torcs_lab.common.sensors import STATE_FIELDS, STATE_SIZES
 from torcs_lab.torcs import scr
 from torcs_lab.torcs.errors import ProtocolError
 
@@ -25,8 +26,8 @@ RECORDED = (
 
 def test_generic_parse_of_recorded_message() -> None:
     g = scr.parse_groups(RECORDED)
-    assert list(g) == list(scr.FIELDS)
-    assert {k: len(v) for k, v in g.items()} == scr.SIZES
+    assert list(g) == list(STATE_FIELDS)
+    assert {k: len(v) for k, v in g.items()} == STATE_SIZES
     assert g["distRaced"] == [-25.000244]
     assert g["track"][7] == 200.0 and g["track"][0] == pytest.approx(7.498114)
 
@@ -36,9 +37,9 @@ def test_state_parser_matches_generic(native: bool) -> None:
     p = scr.StateParser(use_native=native)
     for _ in range(3):  # first call learns the layout, later ones take the fast path
         obs = p.parse(RECORDED)
-        assert set(obs) == set(scr.FIELDS)
+        assert set(obs) == set(STATE_FIELDS)
         for name, vals in scr.parse_groups(RECORDED).items():
-            assert obs[name].dtype == np.float32 and obs[name].shape == (scr.SIZES[name],)
+            assert obs[name].dtype == np.float32 and obs[name].shape == (STATE_SIZES[name],)
             np.testing.assert_allclose(obs[name], np.array(vals, dtype=np.float32))
 
 
@@ -54,7 +55,7 @@ def test_state_parser_handles_foreign_servers() -> None:
     groups = scr.parse_groups(RECORDED)
     groups["track"] = ["1e+01"] * 19
     groups["angle"] = ["-2.5e-03"]
-    order = ["track", "angle"] + [f for f in scr.FIELDS if f not in ("track", "angle")]
+    order = ["track", "angle"] + [f for f in STATE_FIELDS if f not in ("track", "angle")]
     msg = b"".join(f"({k} {' '.join(str(v) for v in groups[k])})".encode() for k in order)
     p = scr.StateParser()
     p.parse(RECORDED)

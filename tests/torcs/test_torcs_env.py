@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from torcs_helpers import alive, torcs_children
 
+from torcs_lab.common.sensors import STATE_FIELDS
 from torcs_lab.torcs import launcher, scr, tracks
 from torcs_lab.torcs.controllers import scripted_action
 from torcs_lab.torcs.env import (
@@ -87,7 +88,7 @@ def test_robot_ignores_other_clients() -> None:
 
 def test_observation_layout_and_ranges(env: TorcsEnv) -> None:
     obs, info = env.reset()
-    assert list(obs) == list(scr.FIELDS)
+    assert list(obs) == list(STATE_FIELDS)
     assert env.observation_space.contains(obs)
     assert info["step"] == 0 and info["termination"] is None and info["laps"] == 0
     focus_reads = 0
@@ -145,7 +146,7 @@ def test_same_actions_give_same_observations(env: TorcsEnv) -> None:
         for _ in range(400):
             a = scripted_action(obs) + rng.normal(0, 0.2, 3).astype(np.float32)
             obs, *_ = env.step(a)
-            seq.append(np.concatenate([obs[k] for k in scr.FIELDS]))
+            seq.append(np.concatenate([obs[k] for k in STATE_FIELDS]))
         runs.append(np.array(seq))
     np.testing.assert_array_equal(runs[0], runs[1])
 
@@ -446,7 +447,7 @@ def test_pure_python_path_matches_compiled(monkeypatch: pytest.MonkeyPatch) -> N
             seq = []
             for _ in range(300):
                 obs, *_ = env.step(scripted_action(obs))
-                seq.append(np.concatenate([obs[k] for k in scr.FIELDS]))
+                seq.append(np.concatenate([obs[k] for k in STATE_FIELDS]))
             runs.append(np.array(seq))
         finally:
             env.close()

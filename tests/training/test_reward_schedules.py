@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from torcs_lab.experiments.schema import (
+from torcs_lab.common.config import (
     EpisodeSchedule,
     LinearSchedule,
     Reward,

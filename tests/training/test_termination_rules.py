@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from torcs_lab.experiments.schema import Termination
+from torcs_lab.common.config import Termination
 from torcs_lab.training.termination import NO_PROGRESS, OFF_ROAD, TURNED, TerminationMonitor
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 from standin_env import StandInTorcsEnv
 
-from torcs_lab.experiments.schema import RunConfig
+from torcs_lab.common.config import RunConfig
 from torcs_lab.training import checkpoints as ckpt
 from torcs_lab.training.context import LocalRunContext
 from torcs_lab.training.trainer import DDPGTrainer

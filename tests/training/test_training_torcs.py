@@ -13,10 +13,10 @@ from typer.testing import CliRunner
 
 from torcs_lab import db as dbapi
 from torcs_lab.cli import app
+from torcs_lab.common.config import RunConfig
 from torcs_lab.experiments.loader import PlannedRun
 from torcs_lab.experiments.queue import claim_next, prepare_start, queue_runs
 from torcs_lab.experiments.runner import DbRunContext, StopFlag
-from torcs_lab.experiments.schema import RunConfig
 from torcs_lab.training import checkpoints as ckpt
 from torcs_lab.training.trainer import DDPGTrainer
 
@@ -39,7 +39,7 @@ class _StopAfter(DbRunContext):
 
 
 def _context(engine, run_id: int, cdir: Path, resume: bool, stop_after: int | None):  # noqa: ANN001, ANN202
-    args = (engine, run_id, "test-worker", cdir, resume, STEPS, StopFlag(), None, 3600.0)
+    args = (engine, run_id, "test-worker", cdir, resume, StopFlag(), None, 3600.0)
     if stop_after is None:
         return DbRunContext(*args)
     return _StopAfter(*args, n=stop_after)
@@ -117,10 +117,10 @@ def test_evaluation_drive_with_a_known_driver(torcs_robot: None) -> None:
                   control_hz=50.0)
     finally:
         env.close()
-    assert r.end == "laps_done" and r.laps == 1 and r.offroad_count == 0
+    assert r.end == "laps_done" and r.record.laps == 1 and r.record.offroad_count == 0
     # one lap of g-track-1 (about 2 km) from a standing start at <= 100 km/h
-    assert 1900 < r.distance_before_offroad_m < 2300
-    assert 70 < r.lap_times_s[0] < 110
+    assert 1900 < r.record.distance_before_offroad_m < 2300
+    assert 70 < r.record.lap_times_s[0] < 110
 
 
 def test_baseline_cli_stores_lap_times(torcs_install: None, tmp_path: Path) -> None:

@@ -25,8 +25,8 @@ import torch
 import typer
 from torch import nn
 
-from torcs_lab.agent.config import DDPGConfig
 from torcs_lab.agent.ddpg import DDPGAgent
+from torcs_lab.common.config import AgentConfig
 from torcs_lab.machine import cpu_model, load_1m
 
 OBS_DIM = 29
@@ -98,7 +98,7 @@ class _EagerDDPG:
 
 
 def _filled_agent(batch: int, capacity: int, impl: str) -> DDPGAgent:
-    cfg = DDPGConfig(batch_size=batch, buffer_size=capacity, warmup_steps=0)
+    cfg = AgentConfig(batch_size=batch, buffer_size=capacity, warmup_steps=0)
     agent = DDPGAgent(OBS_DIM, np.array([-1, 0, 0], np.float32), np.ones(3, np.float32), cfg,
                       output_activations=("tanh", "sigmoid", "sigmoid"), update_impl=impl)
     rng = np.random.default_rng(0)

@@ -25,11 +25,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from torcs_lab.agent.config import DDPGConfig
 from torcs_lab.agent.fast_update import FlatAdam, FusedDDPGUpdate
 from torcs_lab.agent.networks import Actor, Critic
 from torcs_lab.agent.noise import GaussianNoise, OUNoise, ParamNoise
 from torcs_lab.agent.replay import ReplayBuffer
+from torcs_lab.common.config import AgentConfig
 
 CHECKPOINT_FORMAT = 1
 
@@ -72,10 +72,10 @@ class DDPGAgent:
     """
 
     def __init__(self, obs_dim: int, action_low: np.ndarray, action_high: np.ndarray,
-                 config: DDPGConfig | None = None, *,
+                 config: AgentConfig | None = None, *,
                  output_activations: Sequence[str] | None = None, device: str = "cpu",
                  seed: int = 0, update_impl: str = "fused") -> None:
-        self.config = cfg = config if config is not None else DDPGConfig()
+        self.config = cfg = config if config is not None else AgentConfig()
         self.obs_dim = int(obs_dim)
         if self.obs_dim <= 0:
             raise ValueError(f"obs_dim = {obs_dim}: must be > 0")
@@ -277,7 +277,7 @@ class DDPGAgent:
             "action_low": self.action_low.tolist(),
             "action_high": self.action_high.tolist(),
             "output_activations": list(self.output_activations),
-            "config": self.config.to_dict(),
+            "config": self.config.model_dump(mode="json"),
             "seed": self.seed,
             "update_impl": self.update_impl,
             "actor": self.actor.state_dict(),
@@ -327,7 +327,7 @@ class DDPGAgent:
                              f"reads {CHECKPOINT_FORMAT}")
         agent = cls(st["obs_dim"], np.asarray(st["action_low"], dtype=np.float32),
                     np.asarray(st["action_high"], dtype=np.float32),
-                    DDPGConfig.from_dict(st["config"]),
+                    AgentConfig.model_validate(st["config"]),
                     output_activations=st["output_activations"], device=device,
                     seed=st["seed"], update_impl=st.get("update_impl", "fused"))
         agent.load_state_dict(st)

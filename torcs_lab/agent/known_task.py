@@ -11,25 +11,25 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from torcs_lab.agent.config import DDPGConfig, NoiseConfig
 from torcs_lab.agent.ddpg import DDPGAgent
+from torcs_lab.common.config import AgentConfig, NoiseConfig
 
 PENDULUM_BAR = -250.0
 
 
-def pendulum_config(**overrides: object) -> DDPGConfig:
+def pendulum_config(**overrides: object) -> AgentConfig:
     """The DDPG settings used on Pendulum: the paper's networks (300/400 actor with
     LayerNorm, 300/600 critic), with Pendulum-sized step sizes (tau 0.005, both learning
     rates 1e-3, batch 64) and constant Gaussian action noise of std 0.2 (range is +-2)."""
-    cfg = DDPGConfig(gamma=0.99, tau=0.005, actor_lr=1e-3, critic_lr=1e-3, batch_size=64,
+    cfg = AgentConfig(gamma=0.99, tau=0.005, actor_lr=1e-3, critic_lr=1e-3, batch_size=64,
                      buffer_size=100_000, warmup_steps=1_000,
                      noise=NoiseConfig(kind="gaussian", theta=[0.15], mu=[0.0], sigma=[0.2],
                                        decay_steps=0, floor=1.0))
-    return replace(cfg, **overrides)  # type: ignore[arg-type]
+    return AgentConfig.model_validate(cfg.model_dump() | overrides)
 
 
 @dataclass
@@ -65,7 +65,7 @@ def evaluate(agent: DDPGAgent, env_seed: int, episodes: int = 10) -> list[float]
 
 
 def train_pendulum(seed: int = 0, steps: int = 30_000, eval_episodes: int = 10,
-                   config: DDPGConfig | None = None, device: str = "cpu",
+                   config: AgentConfig | None = None, device: str = "cpu",
                    update_impl: str = "fused",
                    progress: Callable[[int, float | None], None] | None = None) -> PendulumResult:
     """Train on Pendulum-v1 for ``steps`` env steps (one update per step after warm-up), then

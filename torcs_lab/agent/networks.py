@@ -21,7 +21,7 @@ from torch import nn
 _ACTIVATIONS: dict[str, type[nn.Module]] = {
     "relu": nn.ReLU, "selu": nn.SELU, "tanh": nn.Tanh, "elu": nn.ELU,
 }
-OUTPUT_ACTIVATIONS = ("tanh", "sigmoid")
+OUTPUT_KINDS = ("tanh", "sigmoid")  # how an output is squashed into its bounds
 
 
 def _activation(name: str) -> nn.Module:
@@ -61,7 +61,7 @@ def output_affine(kinds: Sequence[str], low: Sequence[float], high: Sequence[flo
     """
     k, scale, offset = [], [], []
     for i, (kind, lo, hi) in enumerate(zip(kinds, low, high, strict=True)):
-        if kind not in OUTPUT_ACTIVATIONS:
+        if kind not in OUTPUT_KINDS:
             raise ValueError(f"output_activations[{i}] = {kind!r}; allowed: tanh, sigmoid")
         if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
             raise ValueError(f"action dim {i}: bounds [{lo}, {hi}] must be finite with high > low")

@@ -23,18 +23,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:  # pragma: no cover
-    from torcs_lab.experiments.schema import Sensors
+from torcs_lab.common.sensors import STATE_SIZES, select_sensors
 
-N_TRACK = 19
-N_WHEELS = 4
-FIELD_ORDER = ("angle", "track", "trackPos", "speedX", "speedY", "speedZ", "wheelSpinVel", "rpm")
-_SIZES = {"angle": 1, "track": N_TRACK, "trackPos": 1, "speedX": 1, "speedY": 1, "speedZ": 1,
-          "wheelSpinVel": N_WHEELS, "rpm": 1}
+if TYPE_CHECKING:  # pragma: no cover
+    from torcs_lab.common.config import Sensors
+
 _SCALES = {"angle": 1.0 / np.pi, "track": 1.0 / 200.0, "trackPos": 1.0, "speedX": 1.0 / 300.0,
            "speedY": 1.0 / 300.0, "speedZ": 1.0 / 300.0, "wheelSpinVel": 1.0 / 100.0,
            "rpm": 1.0 / 10000.0}
-MASKS = ("all", "even", "odd", "custom")
 
 
 class ObservationBuilder:
@@ -42,38 +38,7 @@ class ObservationBuilder:
 
     def __init__(self, mask: str = "all", fields: Sequence[str] | None = None,
                  track_indices: Sequence[int] | None = None) -> None:
-        if mask not in MASKS:
-            raise ValueError(f"sensors.mask = {mask!r}; allowed: {', '.join(MASKS)}")
-        if mask != "custom" and (fields is not None or track_indices is not None):
-            raise ValueError("sensors.fields / sensors.track_indices are only for mask = 'custom'")
-        if mask == "all":
-            keep, tidx = list(FIELD_ORDER), list(range(N_TRACK))
-        elif mask in ("even", "odd"):
-            keep = [f for f in FIELD_ORDER if f != "wheelSpinVel"]
-            tidx = list(range(0 if mask == "even" else 1, N_TRACK, 2))
-        else:
-            if not fields:
-                raise ValueError("sensors.mask = 'custom' needs sensors.fields "
-                                 f"(any of: {', '.join(FIELD_ORDER)})")
-            bad = [f for f in fields if f not in _SIZES]
-            if bad:
-                raise ValueError(f"sensors.fields: unknown {bad}; "
-                                 f"allowed: {', '.join(FIELD_ORDER)}")
-            if len(set(fields)) != len(fields):
-                raise ValueError(f"sensors.fields = {list(fields)}: duplicate entries")
-            keep = [f for f in FIELD_ORDER if f in fields]
-            if track_indices is not None and "track" not in keep:
-                raise ValueError("sensors.track_indices given but 'track' is not in sensors.fields")
-            tidx = list(range(N_TRACK)) if track_indices is None else \
-                [int(i) for i in track_indices]
-            if "track" in keep:
-                if not tidx:
-                    raise ValueError("sensors.track_indices is empty; drop 'track' from fields "
-                                     "instead")
-                if any(not 0 <= i < N_TRACK for i in tidx):
-                    raise ValueError(f"sensors.track_indices = {tidx}: each must be in 0..18")
-                if len(set(tidx)) != len(tidx):
-                    raise ValueError(f"sensors.track_indices = {tidx}: duplicate entries")
+        keep, tidx = select_sensors(mask, fields, track_indices)  # ValueError names the key
         self.mask = mask
         self.fields: list[str] = keep
         self.track_indices: list[int] = tidx if "track" in keep else []
@@ -86,7 +51,7 @@ class ObservationBuilder:
         track_pos: list[int] = []
         offset = 0
         for f in keep:
-            n = _SIZES[f]
+            n = STATE_SIZES[f]
             for j in range(n):
                 src_names.append(f if n == 1 else f"{f}[{j}]")
             if f == "track":
@@ -115,7 +80,7 @@ class ObservationBuilder:
 
     @classmethod
     def from_schema(cls, sensors: Sensors) -> ObservationBuilder:
-        """From a validated ``torcs_lab.experiments.schema.Sensors``."""
+        """From a validated ``torcs_lab.common.config.Sensors``."""
         return cls(sensors.mask, sensors.fields, sensors.track_indices)
 
     def build(self, obs: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -128,7 +93,7 @@ class ObservationBuilder:
         except ValueError:
             sizes = {f: np.shape(obs[f]) for f in self.fields}
             raise ValueError(f"observation fields have sizes {sizes}; expected "
-                             f"{ {f: (_SIZES[f],) for f in self.fields} }") from None
+                             f"{ {f: (STATE_SIZES[f],) for f in self.fields} }") from None
         out = raw * self._scale if self._identity else raw[self._take] * self._scale
         # Off the road the SCR server reports -1 for all 19 range finders at once (see
         # /work/shared/torcs-notes.md), so one reading tells; keep the sentinel unscaled.

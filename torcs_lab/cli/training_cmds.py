@@ -100,7 +100,7 @@ def evaluate(
         results = evaluate_checkpoint(info.config, path, names, n_laps, device=device,
                                       keep_going=keep_going, on_track_done=done)
     for r in results:
-        dbapi.record_evaluation(engine, info.id, r.record())
+        dbapi.record_evaluation(engine, info.id, r.record)
 
     table = Table(title=f"{info.name} ({info.experiment}/{info.variant}, seed {info.seed}) "
                   f"checkpoint {path.name}, {n_laps} lap(s)")
@@ -109,14 +109,15 @@ def evaluate(
     for col in ("track", "laps", "on-road m", "best lap s", "x robot", "off", "dmg", "end"):
         table.add_column(col, justify="left" if col in ("track", "end") else "right",
                          no_wrap=col in ("track", "end"))
-    for r in results:
+    for res in results:
+        r = res.record
         ratio = "-"
         best = r.best_lap_s
         ref = dbapi.best_baseline_lap(engine, r.track, info.config.car)
         if best is not None and ref is not None:
             ratio = f"{best / ref[1]:.2f} ({ref[0]})"
         table.add_row(r.track, str(r.laps), f"{r.distance_before_offroad_m:.0f}", _fmt(best),
-                      ratio, str(r.offroad_count), f"{r.damage:.0f}", r.end)
+                      ratio, str(r.offroad_count), f"{r.damage:.0f}", res.end)
     console.print(table)
     if figure:
         runs = dbapi.list_runs(engine, experiment=info.experiment)

@@ -19,9 +19,10 @@ import pandas as pd
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session
 
+from torcs_lab.common.config import RunConfig
+from torcs_lab.common.records import EpisodeRecord, EvaluationRecord
+from torcs_lab.db.engine import session_scope
 from torcs_lab.db.models import Baseline, Episode, Evaluation, Experiment, Run
-from torcs_lab.experiments.schema import RunConfig
-from torcs_lab.training.api import EpisodeRecord, EvaluationRecord
 
 SessionOrEngine = Session | Engine
 
@@ -34,17 +35,13 @@ class RunNotFoundError(LookupError):
 
 @contextmanager
 def _session(db: SessionOrEngine) -> Iterator[Session]:
+    """The caller's session (flushed, not committed), or a new one for an engine."""
     if isinstance(db, Session):
         yield db
         db.flush()
         return
-    with Session(db, expire_on_commit=False) as s:
-        try:
-            yield s
-            s.commit()
-        except BaseException:
-            s.rollback()
-            raise
+    with session_scope(db) as s:
+        yield s
 
 
 def run_name(run_id: int) -> str:

@@ -33,7 +33,7 @@ from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
-from torcs_lab.experiments.schema import RunConfig
+from torcs_lab.common.config import RunConfig
 
 DEFAULT_EXPERIMENTS_FILE = Path("experiments.toml")
 

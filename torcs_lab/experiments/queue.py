@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from datetime import timedelta
 from pathlib import Path
 
-from sqlalchemy import Engine, and_, delete, select, update
+from sqlalchemy import Connection, Engine, and_, delete, select, update
 from sqlalchemy.orm import Session
 
 from torcs_lab.db.engine import sqlite_path
@@ -176,6 +176,16 @@ def claim_next(
     return None
 
 
+def _update_owned(conn: Connection, run_id: int, worker_id: str, values: dict[str, object]) -> bool:
+    """Update a run only while ``worker_id`` holds it and it is running; True if it did."""
+    res = conn.execute(
+        update(Run)
+        .where(Run.id == run_id, Run.worker_id == worker_id, Run.status == "running")
+        .values(**values)
+    )
+    return res.rowcount == 1
+
+
 @dataclass(frozen=True)
 class Beat:
     owned: bool  # the run is still ours and running (False: re-queued or finished elsewhere)
@@ -189,12 +199,7 @@ def heartbeat(engine: Engine, run_id: int, worker_id: str, steps_done: int | Non
     if steps_done is not None:
         values["steps_done"] = steps_done
     with engine.begin() as conn:
-        res = conn.execute(
-            update(Run)
-            .where(Run.id == run_id, Run.worker_id == worker_id, Run.status == "running")
-            .values(**values)
-        )
-        if res.rowcount != 1:
+        if not _update_owned(conn, run_id, worker_id, values):
             return Beat(owned=False, cancel=True)
         cancel = conn.scalar(select(Run.cancel_requested).where(Run.id == run_id))
         return Beat(owned=True, cancel=bool(cancel))
@@ -256,12 +261,7 @@ def finish_run(
     if steps_done is not None:
         values["steps_done"] = steps_done
     with engine.begin() as conn:
-        res = conn.execute(
-            update(Run)
-            .where(Run.id == run_id, Run.worker_id == worker_id, Run.status == "running")
-            .values(**values)
-        )
-        return res.rowcount == 1
+        return _update_owned(conn, run_id, worker_id, values)
 
 
 def prepare_start(engine: Engine, run_id: int, resume: bool) -> Path:

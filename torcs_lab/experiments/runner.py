@@ -37,6 +37,8 @@ from typing import Any
 
 from sqlalchemy import Engine, select
 
+from torcs_lab.common.config import RunConfig
+from torcs_lab.common.records import EpisodeRecord, Trainer
 from torcs_lab.db.api import delete_episodes_from, record_episode
 from torcs_lab.db.engine import open_engine
 from torcs_lab.db.models import Run
@@ -48,9 +50,7 @@ from torcs_lab.experiments.queue import (
     prepare_start,
     requeue_stale,
 )
-from torcs_lab.experiments.schema import RunConfig
 from torcs_lab.paths import REPO_ROOT
-from torcs_lab.training.api import EpisodeRecord, Trainer
 
 ENV_TRAINER = "TORCS_LAB_TRAINER"
 ENV_HEARTBEAT_S = "TORCS_LAB_HEARTBEAT_S"
@@ -160,6 +160,10 @@ class StopFlag:
     def is_set(self) -> bool:
         return self._event.is_set()
 
+    def wait(self, timeout_s: float) -> bool:
+        """Sleep up to ``timeout_s`` or until set; True when set."""
+        return self._event.wait(timeout_s)
+
 
 class DbRunContext:
     """The runner's ``RunContext``: commits episodes, beats the heartbeat, stops on demand."""
@@ -171,7 +175,6 @@ class DbRunContext:
         worker_id: str,
         checkpoint_dir: Path,
         resume: bool,
-        total_steps: int,
         stop: StopFlag,
         sink: Sink | None,
         heartbeat_s: float,
@@ -181,7 +184,6 @@ class DbRunContext:
         self.worker_id = worker_id
         self.checkpoint_dir = checkpoint_dir
         self.resume = resume
-        self.total_steps = total_steps
         self._stop = stop
         self._sink = sink
         self._heartbeat_s = heartbeat_s
@@ -302,13 +304,11 @@ def execute_run(
 ) -> str:
     """Train one claimed run to its final status (done / failed / cancelled)."""
     with engine.connect() as conn:
-        row = conn.execute(select(Run.config, Run.resume, Run.steps).where(Run.id == run_id)).one()
+        row = conn.execute(select(Run.config, Run.resume).where(Run.id == run_id)).one()
     config = RunConfig.model_validate(row.config)
     resume = bool(row.resume)
     cdir = prepare_start(engine, run_id, resume)
-    ctx = DbRunContext(
-        engine, run_id, worker_id, cdir, resume, config.steps, stop, sink, heartbeat_s
-    )
+    ctx = DbRunContext(engine, run_id, worker_id, cdir, resume, stop, sink, heartbeat_s)
     if sink:
         sink({"type": "start", "run": run_id, "total": config.steps, "resume": resume})
     status, error = "done", None
@@ -381,7 +381,7 @@ def run_worker(
                         break
                     if sink:
                         sink({"type": "idle"})
-                    stop._event.wait(poll_s)
+                    stop.wait(poll_s)
                     continue
                 summary.finished[rid] = execute_run(
                     engine,
@@ -451,7 +451,6 @@ def run_runs(
     for p in procs:
         p.start()
     finished: dict[int, str] = {}
-    forwarded = False
 
     def drain(timeout: float) -> None:
         import queue as _q
@@ -473,9 +472,8 @@ def run_runs(
                 break
             drain(0.2)
         except KeyboardInterrupt:
-            if forwarded:  # second Ctrl-C: pass it on, the workers stop at once
-                pass
-            forwarded = True
+            # Each Ctrl-C is passed on: the first asks the runs to stop cleanly, a second
+            # one interrupts them at once (both end cancelled).
             for p in procs:
                 if p.is_alive() and p.pid:
                     with contextlib.suppress(OSError):

@@ -29,6 +29,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from torcs_lab.common.sensors import DEFAULT_ANGLES, STATE_SIZES
 from torcs_lab.torcs import install, launcher, scr, tracks
 from torcs_lab.torcs.errors import (
     ProtocolError,
@@ -95,7 +96,7 @@ def _observation_space() -> spaces.Dict:
     return spaces.Dict(
         {
             name: spaces.Box(
-                np.float32(lo), np.float32(hi), shape=(scr.SIZES[name],), dtype=np.float32
+                np.float32(lo), np.float32(hi), shape=(STATE_SIZES[name],), dtype=np.float32
             )
             for name, (lo, hi) in OBS_BOUNDS.items()
         }
@@ -173,7 +174,7 @@ class TorcsEnv(gym.Env):
             )
         if not isinstance(timeout_s, int | float) or not math.isfinite(timeout_s) or timeout_s <= 0:
             raise ValueError(f"timeout_s {timeout_s!r}: must be a positive number of seconds")
-        self.angles = tuple(float(a) for a in (scr.DEFAULT_ANGLES if angles is None else angles))
+        self.angles = tuple(float(a) for a in (DEFAULT_ANGLES if angles is None else angles))
         scr.init_message(self.angles)  # validates count and range
         self.server = _parse_server(server) if server is not None else None
         if self.server is None:

@@ -24,39 +24,10 @@ from typing import Any
 
 import numpy as np
 
+from torcs_lab.common.sensors import DEFAULT_ANGLES, N_RANGE_FINDERS, STATE_FIELDS, STATE_SIZES
 from torcs_lab.torcs.errors import ProtocolError, TorcsCrashed, TorcsTimeout
 
-FIELDS: tuple[str, ...] = (
-    "angle",
-    "curLapTime",
-    "damage",
-    "distFromStart",
-    "distRaced",
-    "fuel",
-    "gear",
-    "lastLapTime",
-    "opponents",
-    "racePos",
-    "rpm",
-    "speedX",
-    "speedY",
-    "speedZ",
-    "track",
-    "trackPos",
-    "wheelSpinVel",
-    "z",
-    "focus",
-)
-"""The observation fields, in the order the server sends them."""
-
-SIZES: dict[str, int] = {name: 1 for name in FIELDS} | {
-    "opponents": 36,
-    "track": 19,
-    "wheelSpinVel": 4,
-    "focus": 5,
-}
-N_VALUES = sum(SIZES.values())  # 79
-DEFAULT_ANGLES: tuple[float, ...] = tuple(float(a) for a in range(-90, 91, 10))
+N_VALUES = sum(STATE_SIZES.values())  # 79 numbers in a standard state message
 
 IDENTIFIED = b"***identified***"
 SHUTDOWN = b"***shutdown***"
@@ -66,7 +37,7 @@ TIMEOUT = b"***timeout***"
 
 def init_message(angles: Sequence[float] = DEFAULT_ANGLES, client_id: str = "SCR") -> bytes:
     """The handshake ``SCR(init a1 ... a19)`` with the range-finder angles in degrees."""
-    if len(angles) != 19:
+    if len(angles) != N_RANGE_FINDERS:
         raise ValueError(f"angles: need exactly 19 range-finder angles, got {len(angles)}")
     for i, a in enumerate(angles):
         if not math.isfinite(a) or not -180.0 <= a <= 180.0:
@@ -219,7 +190,7 @@ class StateParser:
     Later messages go through the C extension ``_scrfast`` or the ctypes library
     ``libscrparse.so`` (both built by ``make robot``) when present, else through a
     pure-Python path; a message whose layout differs is parsed generically again.
-    Observation dicts always list the fields in :data:`FIELDS` order.
+    Observation dicts list the fields in ``STATE_FIELDS`` order (``torcs_lab.common.sensors``).
     """
 
     def __init__(self, use_native: bool = True):
@@ -242,7 +213,7 @@ class StateParser:
         return self._fast is not None or self._native is not None
 
     def _learn(self, groups: dict[str, list[float]]) -> None:
-        missing = [f for f in FIELDS if f not in groups]
+        missing = [f for f in STATE_FIELDS if f not in groups]
         if missing:
             raise ProtocolError(f"SCR state message lacks {', '.join(missing)}")
         layout, pos = [], 0
@@ -256,11 +227,11 @@ class StateParser:
         self._fast_layout = (
             pos,
             self._expected_hash,
-            FIELDS,
-            tuple(where[f][0] for f in FIELDS),
-            tuple(where[f][1] for f in FIELDS),
+            STATE_FIELDS,
+            tuple(where[f][0] for f in STATE_FIELDS),
+            tuple(where[f][1] for f in STATE_FIELDS),
         )
-        self._views = itemgetter(*(slice(*where[f]) for f in FIELDS))
+        self._views = itemgetter(*(slice(*where[f]) for f in STATE_FIELDS))
 
     def parse_obs(self, data: bytes) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """(flat, obs): all values in server order, and {field: float32 view of flat}."""
@@ -269,7 +240,7 @@ class StateParser:
             if out is not None:
                 return out
         flat = self.parse_flat(data)
-        return flat, dict(zip(FIELDS, self._views(flat), strict=True))
+        return flat, dict(zip(STATE_FIELDS, self._views(flat), strict=True))
 
     def parse(self, data: bytes) -> dict[str, np.ndarray]:
         """State message -> {SCR field: float32 array}; arrays are views of one new buffer."""

@@ -34,7 +34,7 @@ DEFAULT_WARMUP = 200
 
 def bench_config(steps: int, warmup: int, track: str, seed: int = 0) -> Any:
     """The run config of one measurement (paper defaults apart from length and warm-up)."""
-    from torcs_lab.experiments.schema import RunConfig
+    from torcs_lab.common.config import RunConfig
 
     return RunConfig.model_validate({
         "tracks": [track], "steps": steps + warmup, "seed": seed,

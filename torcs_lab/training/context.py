@@ -12,7 +12,7 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from torcs_lab.training.api import EpisodeRecord
+from torcs_lab.common.records import EpisodeRecord
 
 
 @dataclass

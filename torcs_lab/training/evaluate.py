@@ -20,12 +20,12 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from torcs_lab.experiments.schema import RunConfig
-from torcs_lab.training.api import EvaluationRecord
+from torcs_lab.common.config import RunConfig
+from torcs_lab.common.records import EvaluationRecord
 
 STALL_S = 10.0
 STALL_M = 2.0
@@ -33,32 +33,15 @@ TURNED_RAD = math.pi / 2
 DEFAULT_LAP_CAP_S = 300.0
 
 
-@dataclass
+@dataclass(frozen=True)
 class EvalResult:
-    """One evaluation drive (the stored fields plus why and how far it went)."""
+    """One evaluation drive: the record the database stores, plus why and how far it went."""
 
-    track: str
-    laps: int
-    distance_before_offroad_m: float
-    lap_times_s: list[float]
-    offroad_count: int
-    damage: float
-    end: str
+    record: EvaluationRecord
+    end: str  # laps_done, off_road, turned, stalled, time_cap, race_end, ...
     distance_m: float
     steps: int
     sim_time_s: float
-    checkpoint: str = ""
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def best_lap_s(self) -> float | None:
-        return min(self.lap_times_s) if self.lap_times_s else None
-
-    def record(self) -> EvaluationRecord:
-        return EvaluationRecord(checkpoint=self.checkpoint, track=self.track, laps=self.laps,
-                                distance_before_offroad_m=self.distance_before_offroad_m,
-                                lap_times_s=list(self.lap_times_s),
-                                offroad_count=self.offroad_count, damage=self.damage)
 
 
 def lap_time_cap_s(track: str) -> float:
@@ -73,7 +56,8 @@ def lap_time_cap_s(track: str) -> float:
 
 
 def drive(env: Any, policy: Callable[[Any], Any], builder: Any, track: str, laps: int, *,
-          control_hz: float, keep_going: bool = False, seed: int = 0) -> EvalResult:
+          control_hz: float, keep_going: bool = False, seed: int = 0,
+          checkpoint: str = "") -> EvalResult:
     """Drive ``policy`` (observation vector -> action) on ``track`` for ``laps`` laps."""
     obs, info = env.reset(seed=seed, options={"track": track})
     # distRaced starts negative (the grid is behind the start line): distances count from here
@@ -120,13 +104,17 @@ def drive(env: Any, policy: Callable[[Any], Any], builder: Any, track: str, laps
             break
     distance = float(info.get("distance_raced", obs["distRaced"][0])) - start
     lap_times = [float(t) for t in (info.get("lap_times") or [])]
-    return EvalResult(
+    record = EvaluationRecord(
+        checkpoint=checkpoint,
         track=track,
         laps=len(lap_times),
         distance_before_offroad_m=distance if before_offroad is None else before_offroad,
         lap_times_s=lap_times,
         offroad_count=offroad_count,
         damage=float(info.get("damage", obs["damage"][0])),
+    )
+    return EvalResult(
+        record=record,
         end=end,
         distance_m=distance,
         steps=steps,
@@ -161,12 +149,13 @@ def evaluate_checkpoint(config: RunConfig, checkpoint: Path, tracks: list[str], 
         for i, track in enumerate(tracks):
             try:
                 r = drive(env, policy, builder, track, laps, control_hz=config.control_hz,
-                          keep_going=keep_going, seed=config.seed + i)
+                          keep_going=keep_going, seed=config.seed + i,
+                          checkpoint=str(checkpoint))
             except retry_errors:
                 # a crashed or hung torcs-bin: the drive is deterministic, so once more
                 r = drive(env, policy, builder, track, laps, control_hz=config.control_hz,
-                          keep_going=keep_going, seed=config.seed + i)
-            r.checkpoint = str(checkpoint)
+                          keep_going=keep_going, seed=config.seed + i,
+                          checkpoint=str(checkpoint))
             results.append(r)
             if on_track_done is not None:
                 on_track_done(r)

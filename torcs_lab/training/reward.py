@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from torcs_lab.experiments.schema import Reward, scheduled_value
+from torcs_lab.common.config import Reward, scheduled_value
 
 KMH_PER_MS = 3.6
 
@@ -52,7 +52,10 @@ def weights_at(reward: Reward, episode: int) -> RewardWeights:
 
 def ganesh_reward(speed_x_kmh: float, angle_rad: float, track_pos: float,
                   weights: RewardWeights, units: str = "kmh") -> float:
-    """One step's reward. ``speed_x_kmh`` in km/h (SCR), converted when ``units == "ms"``."""
+    """One step's reward (the formula in the module docstring; its only home).
+
+    ``speed_x_kmh`` in km/h as SCR reports it, converted when ``units == "ms"``.
+    """
     if units == "ms":
         vx = speed_x_kmh / KMH_PER_MS
     elif units == "kmh":
@@ -70,18 +73,14 @@ class GaneshReward:
     Reads ``speedX`` (km/h), ``angle`` (rad) and ``trackPos`` from the observation.
     """
 
-    __slots__ = ("_ws", "_wl", "_wc", "_scale")
+    __slots__ = ("weights", "units")
 
     def __init__(self, weights: RewardWeights, units: str = "kmh") -> None:
         if units not in ("kmh", "ms"):
             raise ValueError(f"reward units {units!r}: allowed are 'kmh' and 'ms'")
-        self._ws, self._wl, self._wc = weights.speed, weights.lateral, weights.center
-        self._scale = 1.0 / KMH_PER_MS if units == "ms" else 1.0
+        self.weights, self.units = weights, units
 
     def __call__(self, obs: Mapping[str, np.ndarray]) -> float:
         # Plain floats: math on 1-element numpy arrays costs microseconds per op.
-        vx = float(obs["speedX"][0]) * self._scale
-        theta = float(obs["angle"][0])
-        pos = float(obs["trackPos"][0])
-        return (self._ws * vx * math.cos(theta) - self._wl * abs(vx * math.sin(theta))
-                - self._wc * abs(vx) * abs(pos))
+        return ganesh_reward(float(obs["speedX"][0]), float(obs["angle"][0]),
+                             float(obs["trackPos"][0]), self.weights, self.units)

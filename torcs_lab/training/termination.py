@@ -13,7 +13,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from torcs_lab.experiments.schema import Termination
+from torcs_lab.common.config import Termination
 
 TURNED = "turned"
 OFF_ROAD = "off_road"

@@ -28,9 +28,10 @@ from typing import Any
 
 import numpy as np
 
-from torcs_lab.experiments.schema import RunConfig
+from torcs_lab.common.config import RunConfig
+from torcs_lab.common.control import ACTION_HIGH, ACTION_LOW, OUTPUT_ACTIVATIONS
+from torcs_lab.common.records import EpisodeRecord, RunContext
 from torcs_lab.training import checkpoints as ckpt
-from torcs_lab.training.api import EpisodeRecord, RunContext
 from torcs_lab.training.reward import GaneshReward, weights_at
 from torcs_lab.training.termination import (
     ENV_ERROR,
@@ -41,24 +42,11 @@ from torcs_lab.training.termination import (
     TerminationMonitor,
 )
 
-ACTION_LOW = np.array([-1.0, 0.0, 0.0], dtype=np.float32)
-ACTION_HIGH = np.array([1.0, 1.0, 1.0], dtype=np.float32)
-OUTPUT_ACTIVATIONS = ("tanh", "sigmoid", "sigmoid")  # steer, accel, brake (paper section 3)
-
 SMOOTHING_WINDOW = 10
 STOP_POLL_EVERY = 50  # steps between ctx.should_stop() polls
 HEARTBEAT_EVERY = 500
 PROGRESS_EVERY = 250
 MAX_ENV_ERRORS = 3  # consecutive episodes lost to simulator errors before the run fails
-
-
-def resolve_device(device: str) -> str:
-    """``auto`` -> ``cuda`` when available, else ``cpu``; anything else unchanged."""
-    if device == "auto":
-        import torch
-
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    return device
 
 
 def track_rng(seed: int) -> np.random.Generator:
@@ -105,9 +93,10 @@ def make_env(config: RunConfig) -> Any:
 
 
 def make_agent(config: RunConfig, obs_dim: int, device: str) -> Any:
-    from torcs_lab.agent import DDPGAgent, DDPGConfig
+    from torcs_lab.agent import DDPGAgent
 
-    return DDPGAgent(obs_dim, ACTION_LOW, ACTION_HIGH, DDPGConfig.from_schema(config.agent),
+    return DDPGAgent(obs_dim, np.array(ACTION_LOW, dtype=np.float32),
+                     np.array(ACTION_HIGH, dtype=np.float32), config.agent,
                      output_activations=OUTPUT_ACTIVATIONS, device=device, seed=config.seed)
 
 
@@ -133,7 +122,7 @@ def _env_errors() -> tuple[tuple[type[BaseException], ...], tuple[type[BaseExcep
 
 
 class DDPGTrainer:
-    """Trains one run (the ``Trainer`` protocol of ``torcs_lab.training.api``).
+    """Trains one run (the ``Trainer`` protocol of ``torcs_lab.common.records``).
 
     ``device``: ``cpu``, ``cuda`` or ``auto`` (the runner resolves ``--device``
     against ``config.device`` and passes the result). ``show_progress``: draw a
@@ -196,7 +185,7 @@ class DDPGTrainer:
 
         if self.threads is not None:
             torch.set_num_threads(self.threads)
-        device = resolve_device(self.device)
+        device = self.device
         builder = make_observation_builder(config)
         agent, state, rng = self._restore(config, ctx, builder.dim, device)
         self.last_stats = stats = TrainStats()

@@ -1,9 +1,9 @@
-"""The resolved configuration of one run: every knob, validated.
+"""The resolved configuration of one run: every knob, validated, one home for each default.
 
 This is the contract between ``experiments.toml`` (loaded and merged by
-``torcs_lab.experiments.loader``) and the trainer (``torcs_lab.training``). A
-run's config is stored in the database as ``RunConfig.model_dump(mode="json")``
-together with ``config_hash()``.
+``torcs_lab.experiments.loader``), the trainer (``torcs_lab.training``), the agent
+(``AgentConfig`` is the DDPG agent's own config type) and the database: a run's config is
+stored as ``RunConfig.model_dump(mode="json")`` together with ``config_hash()``.
 
 Unknown keys are rejected everywhere (``extra="forbid"``).
 """
@@ -14,15 +14,24 @@ import hashlib
 import json
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    field_validator,
+    model_validator,
+)
 
-N_RANGE_FINDERS = 19
-DEFAULT_ANGLES: tuple[float, ...] = tuple(float(a) for a in range(-90, 91, 10))
-
-# Fields of the SCR observation that an observation vector may contain, in the
-# order the ``all`` mask uses (see torcs_lab.agent.observation).
-OBSERVATION_FIELDS = ("angle", "track", "trackPos", "speedX", "speedY", "speedZ",
-                      "wheelSpinVel", "rpm")
+from torcs_lab.common.control import action_repeat
+from torcs_lab.common.sensors import (
+    DEFAULT_ANGLES,
+    MASKS,
+    N_RANGE_FINDERS,
+    OBSERVATION_FIELDS,
+    select_sensors,
+)
 
 
 class _Strict(BaseModel):
@@ -58,6 +67,12 @@ class StepwiseSchedule(_Strict):
         if eps != sorted(eps) or len(set(eps)) != len(eps):
             raise ValueError("stepwise schedule episodes must be strictly increasing")
         return v
+
+
+def _non_negative(v: list[float]) -> list[float]:
+    if any(x < 0 for x in v):
+        raise ValueError(f"{v}: every value must be >= 0")
+    return v
 
 
 Scheduled = float | LinearSchedule | StepwiseSchedule
@@ -122,7 +137,8 @@ class Sensors(_Strict):
 
     ``mask``: ``all`` (29 dims), ``even`` (range finders 0,2,..,18, no wheelSpinVel:
     16 dims), ``odd`` (range finders 1,3,..,17, no wheelSpinVel: 15 dims) or
-    ``custom`` (``fields`` and ``track_indices`` say what is kept).
+    ``custom`` (``fields`` and ``track_indices`` say what is kept); the masks are defined
+    in ``torcs_lab.common.sensors``.
     ``angles``: the 19 range-finder angles in degrees sent in the SCR handshake.
     """
 
@@ -133,14 +149,21 @@ class Sensors(_Strict):
     angles: list[Annotated[float, Field(ge=-180, le=180)]] = list(DEFAULT_ANGLES)
 
     @model_validator(mode="after")
-    def _custom_needs_fields(self) -> Sensors:
-        if self.mask == "custom" and not self.fields:
-            raise ValueError("sensors.mask = 'custom' needs sensors.fields")
-        if self.mask != "custom" and (self.fields is not None or self.track_indices is not None):
-            raise ValueError("sensors.fields / sensors.track_indices are only for mask = 'custom'")
+    def _valid_selection(self) -> Sensors:
+        select_sensors(self.mask, self.fields, self.track_indices)  # raises ValueError
         if len(self.angles) != N_RANGE_FINDERS:
             raise ValueError(f"sensors.angles needs exactly {N_RANGE_FINDERS} angles")
         return self
+
+    def selection(self) -> tuple[list[str], list[int]]:
+        """(kept fields, kept range-finder indices), see ``select_sensors``."""
+        return select_sensors(self.mask, self.fields, self.track_indices)
+
+
+# The literal lists above must name exactly the shared vocabulary (checked at import).
+assert Sensors.model_fields["mask"].annotation.__args__ == MASKS  # type: ignore[union-attr]
+assert Sensors.model_fields["fields"].annotation.__args__[0].__args__[0].__args__ == \
+    OBSERVATION_FIELDS  # type: ignore[union-attr]
 
 
 class Reward(_Strict):
@@ -158,16 +181,31 @@ class Reward(_Strict):
     units: Literal["kmh", "ms"] = "kmh"
 
 
-class Noise(_Strict):
-    """Exploration. ``ou``: Ornstein-Uhlenbeck per action dim (steer, accel, brake);
-    ``gaussian``: N(0, sigma) per dim; ``param``: adaptive parameter-space noise.
-    The action-noise scale decays linearly from 1 to ``floor`` over ``decay_steps``.
+def _per_dim_list(v: object) -> object:
+    """``theta``/``mu``/``sigma``: one number stands for one value for every action dim."""
+    return [v] if isinstance(v, int | float) and not isinstance(v, bool) else v
+
+
+PerDim = Annotated[list[float], BeforeValidator(_per_dim_list), Field(min_length=1)]
+
+
+class NoiseConfig(_Strict):
+    """Exploration noise of the DDPG agent.
+
+    ``kind``: ``ou`` (Ornstein-Uhlenbeck per action dim), ``gaussian`` (N(0, sigma) per dim,
+    independent across steps) or ``param`` (adaptive parameter-space noise, Plappert et al.
+    2017). ``theta``/``mu``/``sigma``: one value per action dim (steer, accel, brake), or one
+    value for all dims; noise is in the env's action units. ``dt``: OU time step. The
+    action-noise scale decays linearly from 1 to ``floor`` over ``decay_steps`` env steps
+    (``decay_steps=0``: at ``floor`` from the start). ``param_*``: initial weight-noise std,
+    target distance in action space, and how many updates between two adaptations of the
+    weight-noise std.
     """
 
     kind: Literal["ou", "gaussian", "param"] = "ou"
-    theta: list[float] = [0.6, 1.0, 1.0]
-    mu: list[float] = [0.0, 0.5, -0.1]
-    sigma: list[float] = [0.3, 0.1, 0.05]
+    theta: PerDim = [0.6, 1.0, 1.0]
+    mu: PerDim = [0.0, 0.5, -0.1]
+    sigma: Annotated[PerDim, AfterValidator(_non_negative)] = [0.3, 0.1, 0.05]
     dt: Annotated[float, Field(gt=0)] = 1.0
     decay_steps: Annotated[int, Field(ge=0)] = 100_000
     floor: Annotated[float, Field(ge=0, le=1)] = 0.0
@@ -175,9 +213,35 @@ class Noise(_Strict):
     param_target_distance: Annotated[float, Field(gt=0)] = 0.2
     param_adapt_every: Annotated[int, Field(gt=0)] = 50
 
+    def per_dim(self, name: str, action_dim: int) -> list[float]:
+        """``theta``/``mu``/``sigma`` broadcast to ``action_dim`` values."""
+        v = list(getattr(self, name))
+        if len(v) == 1:
+            return v * action_dim
+        if len(v) != action_dim:
+            raise ValueError(f"agent.noise.{name} has {len(v)} values; the action space has "
+                             f"{action_dim} dims (give 1 or {action_dim} values)")
+        return v
 
-class Agent(_Strict):
-    """DDPG hyperparameters (paper sections 2-3); mirrors ``torcs_lab.agent.DDPGConfig``."""
+    def scale(self, step: int) -> float:
+        """Action-noise scale after ``step`` env steps: linear from 1 to ``floor``."""
+        if self.decay_steps == 0:
+            return self.floor
+        frac = min(max(step, 0) / self.decay_steps, 1.0)
+        return 1.0 - (1.0 - self.floor) * frac
+
+
+class AgentConfig(_Strict):
+    """DDPG hyperparameters (paper sections 2-3); the defaults are the paper's.
+
+    ``actor_hidden``: widths of the actor's normalised hidden layers (paper: 300, 400).
+    ``critic_hidden``: the critic's hidden widths; the actions join at the second layer
+    (paper: 300, 600), so at least two are needed. ``activation``: hidden activation of both
+    networks. ``norm``: normalisation of the actor's hidden layers (``layer``, ``batch``,
+    ``none``; the critic follows the paper and has none). ``final_init``: output layers are
+    initialised uniform in +-final_init. ``weight_decay``: L2 on the critic (Adam).
+    ``warmup_steps``: env steps collected before the first gradient update.
+    """
 
     gamma: Annotated[float, Field(ge=0, le=1)] = 0.99
     tau: Annotated[float, Field(gt=0, le=1)] = 0.001
@@ -186,13 +250,14 @@ class Agent(_Strict):
     batch_size: Annotated[int, Field(gt=0)] = 32
     buffer_size: Annotated[int, Field(gt=0)] = 100_000
     warmup_steps: Annotated[int, Field(ge=0)] = 1_000
-    actor_hidden: list[Annotated[int, Field(gt=0)]] = [300, 400]
-    critic_hidden: list[Annotated[int, Field(gt=0)]] = [300, 600]
+    actor_hidden: Annotated[list[Annotated[int, Field(gt=0)]], Field(min_length=1)] = [300, 400]
+    critic_hidden: Annotated[list[Annotated[int, Field(gt=0)]], Field(min_length=2)] = [300, 600]
+    """At least two widths: the actions join at the critic's second layer."""
     activation: Literal["relu", "selu", "tanh", "elu"] = "relu"
     norm: Literal["layer", "batch", "none"] = "layer"
     final_init: Annotated[float, Field(gt=0)] = 3e-3
     weight_decay: Annotated[float, Field(ge=0)] = 0.0
-    noise: Noise = Noise()
+    noise: NoiseConfig = NoiseConfig()
 
 
 class RunConfig(_Strict):
@@ -208,7 +273,7 @@ class RunConfig(_Strict):
     termination: Termination = Termination()
     sensors: Sensors = Sensors()
     reward: Reward = Reward()
-    agent: Agent = Agent()
+    agent: AgentConfig = AgentConfig()
     checkpoint_every: Annotated[int, Field(gt=0)] = 50
     """Checkpoint every N episodes (and always at the end of the run)."""
     eval_laps: Annotated[int, Field(gt=0)] = 1
@@ -224,16 +289,13 @@ class RunConfig(_Strict):
     @field_validator("control_hz")
     @classmethod
     def _divides_50(cls, v: float) -> float:
-        k = 50.0 / v
-        if abs(k - round(k)) > 1e-9:
-            raise ValueError("control_hz must divide 50 (50, 25, 10, 5, ...): the robot "
-                             "repeats each action for 50/control_hz robot ticks")
+        action_repeat(v)  # raises ValueError unless control_hz divides 50
         return v
 
     @property
     def action_repeat(self) -> int:
         """Robot ticks (0.02 s each) per control step."""
-        return int(round(50.0 / self.control_hz))
+        return action_repeat(self.control_hz)
 
     def to_json(self) -> str:
         return json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))

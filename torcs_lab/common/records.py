@@ -1,4 +1,4 @@
-"""The interface between the experiment runner and a trainer.
+"""The records and protocols that runner, trainer and database exchange.
 
 The runner (``torcs_lab.experiments.runner``) claims a run, builds a
 ``RunContext`` and calls ``trainer.train(config, ctx)``. The trainer reports each
@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
-from torcs_lab.experiments.schema import RunConfig
+from torcs_lab.common.config import RunConfig
 
 
 @dataclass(frozen=True)
@@ -49,6 +49,10 @@ class EvaluationRecord:
     lap_times_s: list[float]
     offroad_count: int
     damage: float
+
+    @property
+    def best_lap_s(self) -> float | None:
+        return min(self.lap_times_s) if self.lap_times_s else None
 
 
 class RunContext(Protocol):
@@ -85,3 +89,15 @@ class Trainer(Protocol):
         Must checkpoint at the end (also when stopped) so ``resume`` can continue.
         Raises on failure; the runner marks the run failed with the error text.
         """
+
+
+@dataclass(frozen=True)
+class ExperimentOutline:
+    """What a reader of results needs to know of an experiment in ``experiments.toml``:
+    its figure, the label of each variant and the runs it should have."""
+
+    name: str
+    description: str = ""
+    figure: int | None = None
+    labels: dict[str, str] = field(default_factory=dict)  # variant -> label
+    expected_runs: list[tuple[str, int]] = field(default_factory=list)  # (variant, seed)
