@@ -16,23 +16,25 @@ XDG_CACHE_HOME ?= $(HOME)/.cache
 TORCS_LAB_CACHE ?= $(XDG_CACHE_HOME)/torcs-lab
 export TORCS_LAB_CACHE
 
-APT_PACKAGES := torcs libplib-dev g++ make xz-utils
+# postgresql: the server binaries the tests start a throw-away PostgreSQL from (on
+# 127.0.0.1, in a temporary folder; tests/conftest.py). Nothing here starts a service.
+APT_PACKAGES := torcs libplib-dev g++ make xz-utils postgresql
 HEADERS := $(TORCS_LAB_CACHE)/headers/include/.complete
 VENV_STAMP := $(VENV)/.installed
 BIN := $(VENV)/bin
 PYTEST_ARGS ?=
 
-.PHONY: help setup apt headers robot venv test test-expensive demo lint format bench docs clean
+.PHONY: help setup apt headers robot native venv test test-expensive demo lint format bench docs clean
 
 help:
-	@echo "make demo            set-up, then train 'quickstart' on real TORCS and draw its figure"
+	@echo "make demo            set-up, train 'quickstart' on real TORCS, draw its figure and a lap"
 	@echo "make test            set-up, then the default test suite (TORCS included)"
 	@echo "make test-expensive  the slow tests too (full Pendulum check, longer TORCS runs)"
-	@echo "make setup           apt packages, TORCS headers, robot build, Python venv"
+	@echo "make setup           apt packages, TORCS headers, robot build, Python venv, native update"
 	@echo "make lint            ruff"
 	@echo "make bench           the benchmark commands whose numbers are in docs/benchmarks.md"
 
-setup: apt headers venv robot
+setup: apt headers venv robot native
 	@$(BIN)/torcs-lab doctor
 
 # apt: only when something is missing (dpkg -s is fast; apt-get update is not).
@@ -44,7 +46,7 @@ apt:
 	    SUDO=""; [ "$$(id -u)" = 0 ] || SUDO=sudo; \
 	    $$SUDO apt-get update -qq; \
 	    DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq --no-install-recommends $$missing; \
-	else echo "apt: torcs, libplib-dev, g++ present"; fi
+	else echo "apt: $(APT_PACKAGES) present"; fi
 
 headers: $(HEADERS)
 $(HEADERS): tools/fetch-torcs-headers.sh
@@ -55,7 +57,7 @@ $(VENV_STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/pip install -q -e '.[dev,postgres]'
 	@touch $@
 
 robot: $(HEADERS) venv
@@ -63,19 +65,37 @@ robot: $(HEADERS) venv
 	    OUT=$(TORCS_LAB_CACHE)/robot PYTHON=$(abspath $(BIN)/python)
 	$(BIN)/python -m torcs_lab.torcs.install overlay
 
+# The native DDPG update (a torch C++ extension) for the venv's torch, into the cache; the
+# agent falls back to its pure-Python fused update where it is not built.
+native: venv
+	$(MAKE) -s -C torcs_lab/agent/native OUT=$(TORCS_LAB_CACHE)/agent PYTHON=$(abspath $(BIN)/python)
+
 test: setup
 	$(BIN)/ruff check torcs_lab tests
+	$(BIN)/lint-imports --no-cache
 	$(BIN)/pytest $(PYTEST_ARGS)
 
 test-expensive: setup
 	$(BIN)/pytest -m expensive $(PYTEST_ARGS)
 
+# The demo ends with a picture: an agent's lap of a held-out track (g-track-2) against
+# berniw, as a track map + telemetry figure and an MP4. DEMO_AGENT is a committed, trained
+# agent file; until there is one, the quickstart run's best checkpoint drives.
+DEMO_AGENT ?= results/agents/demo.pt
+DEMO_LAP := results/figures/demo-lap
+
 demo: setup
 	$(BIN)/torcs-lab run quickstart
 	$(BIN)/torcs-lab report --experiment quickstart
+	@if [ -f "$(DEMO_AGENT)" ]; then who="--agent $(DEMO_AGENT)"; \
+	else who="--experiment quickstart --checkpoint best"; fi; \
+	$(BIN)/torcs-lab lap $$who --track g-track-2 --vs berniw \
+	    -o $(DEMO_LAP).png --animate $(DEMO_LAP).mp4
+	@echo "demo: the lap is drawn in $(DEMO_LAP).png, animated in $(DEMO_LAP).mp4"
 
 lint: venv
 	$(BIN)/ruff check torcs_lab tests
+	$(BIN)/lint-imports --no-cache
 	$(BIN)/ruff format --check torcs_lab tests
 
 format: venv

@@ -1,9 +1,15 @@
-"""What machine a benchmark ran on (every `torcs-lab bench ...` prints it)."""
+"""What machine a benchmark ran on (every `torcs-lab bench ...` prints it).
+
+``machine_info()`` is the one ``"machine"`` section of every benchmark's JSON, with the
+same keys everywhere: ``cpu``, ``cores``, ``python``, ``torch``, ``load_avg_1m``.
+"""
 
 from __future__ import annotations
 
 import os
 import platform
+from importlib.metadata import PackageNotFoundError, version
+from typing import Any
 
 
 def cpu_model() -> str:
@@ -24,3 +30,22 @@ def load_1m() -> float:
         return os.getloadavg()[0]
     except (OSError, AttributeError):
         return float("nan")
+
+
+def torch_version() -> str | None:
+    """The installed torch's version, read from its metadata (torch is not imported)."""
+    try:
+        return version("torch")
+    except PackageNotFoundError:
+        return None
+
+
+def machine_info() -> dict[str, Any]:
+    """The machine section of a benchmark result; the load average is taken now."""
+    return {
+        "cpu": cpu_model(),
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "torch": torch_version(),
+        "load_avg_1m": round(load_1m(), 2),
+    }

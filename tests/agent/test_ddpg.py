@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 
-from torcs_lab.agent import DDPGAgent
+from torcs_lab.agent import DDPGAgent, native
 from torcs_lab.agent.fast_update import _grad_views
 from torcs_lab.common.config import AgentConfig, NoiseConfig
 from torcs_lab.common.control import OUTPUT_ACTIVATIONS
@@ -154,7 +154,11 @@ def test_td_target_bootstraps_through_truncation_not_termination(flag: str) -> N
     assert q_next.abs().min() > 1.0  # the two cases really differ
 
 
-@pytest.mark.parametrize("impl", ["fused", "autograd"])
+NATIVE = pytest.param("native", marks=pytest.mark.skipif(
+    native.load() is None, reason=f"native update: {native.status()[1]}"))
+
+
+@pytest.mark.parametrize("impl", [NATIVE, "python", "autograd"])
 def test_actor_step_builds_no_critic_grads_and_targets_track_softly(impl: str) -> None:
     agent = make_agent(small_config(warmup_steps=0, tau=0.05), impl=impl)
     run(agent, StandInEnv(1), 30)
@@ -180,12 +184,13 @@ def test_actor_step_builds_no_critic_grads_and_targets_track_softly(impl: str) -
             torch.testing.assert_close(pn, 0.95 * po + 0.05 * pon, rtol=1e-5, atol=1e-7)
 
 
+@pytest.mark.parametrize("impl", [NATIVE, "python"])
 @pytest.mark.parametrize("activation", ["relu", "selu", "tanh", "elu"])
 @pytest.mark.parametrize("norm", ["layer", "none"])
-def test_fused_update_matches_autograd(activation: str, norm: str) -> None:
+def test_fused_update_matches_autograd(activation: str, norm: str, impl: str) -> None:
     cfg = small_config(activation=activation, norm=norm, actor_hidden=[32, 24, 16],
                        critic_hidden=[32, 24, 16], weight_decay=1e-2)
-    _, m_fused, _ = run(make_agent(cfg, impl="fused"), StandInEnv(0), 100)
+    _, m_fused, _ = run(make_agent(cfg, impl=impl), StandInEnv(0), 100)
     _, m_auto, _ = run(make_agent(cfg, impl="autograd"), StandInEnv(0), 100)
     assert len(m_fused) == len(m_auto) == 61
     for a, b in zip(m_fused, m_auto, strict=True):

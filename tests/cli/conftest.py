@@ -3,8 +3,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-
-STANDIN = f"{Path(__file__).parents[1] / 'experiments' / 'standin_trainer.py'}:StandInTrainer"
+from cli_helpers import STANDIN
 
 CLI_TOML = """
 [defaults]
@@ -50,8 +49,9 @@ def workdir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     monkeypatch.setenv("TORCS_LAB_RESULTS", str(tmp_path / "results"))
     monkeypatch.setenv("TORCS_LAB_TRAINER", STANDIN)
     (tmp_path / "experiments.toml").write_text(CLI_TOML)
-    from torcs_lab.cli import experiment_cmds
+    from torcs_lab.cli import options
 
-    for c in (experiment_cmds.console, experiment_cmds.err):  # tables unwrapped
+    for c in (options.console, options.err):  # tables unwrapped
         monkeypatch.setattr(c, "width", 250)
     return tmp_path
+

@@ -43,4 +43,4 @@ def test_progress_shows_steps_returns_and_final_status() -> None:
     assert "run7 mini/a" in out and "1,000/1,000" in out
     assert "ep 4" in out and "forza" in out and "smoothed 15.0" in out
     assert "run7 mini/a failed: Boom: x" in out and "trace" not in out.split("failed")[-1]
-    assert "run8: its worker stopped sending heartbeats; now queued" in out
+    assert "run8: its worker died; now queued (it resumes from its last checkpoint)" in out

@@ -10,6 +10,7 @@ from typer.testing import CliRunner
 
 from torcs_lab import db
 from torcs_lab.cli import app
+from torcs_lab.experiments.runner import provenance
 from torcs_lab.paths import REPO_ROOT
 
 pytestmark = pytest.mark.torcs
@@ -36,7 +37,8 @@ def test_quickstart_runs_on_real_torcs(workdir: Path, monkeypatch: pytest.Monkey
     assert res.exit_code == 0, (res.output, res.exception)
     info = db.get_run(db.open_engine(), "run1")
     assert info.status == "done", info.error
-    assert info.steps_done == 600 and info.git_commit
+    # the commit the tree is at; None in a copy without .git (provenance says so itself)
+    assert info.steps_done == 600 and info.git_commit == provenance()["git_commit"]
     eps = db.episodes_frame(db.open_engine(), [1])
     assert len(eps) >= 1 and eps["length"].sum() == 600
     assert set(eps["track"]) == {"g-track-1"}

@@ -52,7 +52,8 @@ def test_run_by_name_config_and_checkpoint_dir(engine, tmp_path: Path) -> None: 
         "queued",
     )
     assert db.run_config(engine, "run1").eval_tracks == ["g-track-2"]
-    assert db.run_checkpoint_dir(engine, "run1") == (tmp_path / "runs" / "run1").resolve()
+    cdir = db.run_checkpoint_dir(engine, "run1")  # runs/run<ID>-<UID12>: one run's own
+    assert cdir.parent == (tmp_path / "runs").resolve() and cdir.name.startswith("run1-")
     with pytest.raises(db.RunNotFoundError, match="no run run9"):
         db.get_run(engine, "run9")
 

@@ -1,5 +1,7 @@
-"""Alembic migrations on a real SQLite file: empty -> head, upgrade from the previous
-revision keeping data, models match head, concurrent first opens, SQLite pragmas."""
+"""Alembic migrations on a real SQLite file and a real PostgreSQL database (the server
+tests/conftest.py starts): empty -> head, upgrade from the previous revision keeping data,
+0004's run uids (up and down, episodes kept), models match head, concurrent first opens,
+SQLite pragmas (SQLite only)."""
 
 from __future__ import annotations
 
@@ -7,23 +9,28 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from alembic import command
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
 from sqlalchemy import inspect, text
 
-from torcs_lab.db import make_engine, open_engine, upgrade
+from torcs_lab.db import open_engine, upgrade
 from torcs_lab.db.engine import alembic_config, current_revisions, downgrade, head_revisions
 from torcs_lab.db.models import Base
+
+HEAD = sorted(p.stem.split("_")[0] for p in (Path(__file__).parents[2] / "migrations" /
+                                              "versions").glob("0*.py"))[-1]
+"""The newest revision: the migrations folder's highest-numbered file."""
 
 
 def _url(tmp_path: Path, name: str = "t.db") -> str:
     return f"sqlite:///{tmp_path / name}"
 
 
-def test_empty_database_migrates_to_head_and_matches_models(tmp_path: Path) -> None:
-    engine = open_engine(_url(tmp_path))
-    assert current_revisions(engine) == head_revisions() == ("0002",)
+def test_empty_database_migrates_to_head_and_matches_models(db_url: str) -> None:
+    engine = open_engine(db_url)
+    assert current_revisions(engine) == head_revisions() == (HEAD,)
     tables = set(inspect(engine).get_table_names())
     assert {
         "experiments",
@@ -41,9 +48,9 @@ def test_empty_database_migrates_to_head_and_matches_models(tmp_path: Path) -> N
     assert upgrade(engine) is False  # current: a version check, nothing runs
 
 
-def test_upgrade_from_previous_revision_keeps_data(tmp_path: Path) -> None:
-    url = _url(tmp_path)
-    engine = make_engine(url)
+def test_upgrade_from_previous_revision_keeps_data(db_url: str) -> None:
+    url = db_url
+    engine = open_engine(url, migrate=False)
     with engine.begin() as conn:
         cfg = alembic_config(url)
         cfg.attributes["connection"] = conn
@@ -60,7 +67,7 @@ def test_upgrade_from_previous_revision_keeps_data(tmp_path: Path) -> None:
     engine.dispose()
 
     engine = open_engine(url)  # opening migrates
-    assert current_revisions(engine) == ("0002",)
+    assert current_revisions(engine) == (HEAD,)
     insp = inspect(engine)
     assert "baselines" in insp.get_table_names()
     assert "ix_runs_status" in {ix["name"] for ix in insp.get_indexes("runs")}
@@ -68,16 +75,16 @@ def test_upgrade_from_previous_revision_keeps_data(tmp_path: Path) -> None:
         assert conn.scalar(text("SELECT name FROM experiments")) == "old"
 
 
-def test_downgrade_and_upgrade_again(tmp_path: Path) -> None:
-    url = _url(tmp_path)
-    engine = open_engine(url)
+def test_downgrade_and_upgrade_again(db_url: str) -> None:
+    engine = open_engine(db_url)
     downgrade(engine, "0001")
     assert current_revisions(engine) == ("0001",)
     assert "baselines" not in inspect(engine).get_table_names()
     assert upgrade(engine) is True
-    assert current_revisions(engine) == ("0002",)
+    assert current_revisions(engine) == (HEAD,)
 
 
+@pytest.mark.sqlite_only
 def test_sqlite_runs_in_wal_with_a_busy_timeout(tmp_path: Path) -> None:
     engine = open_engine(_url(tmp_path))
     with engine.connect() as conn:
@@ -86,8 +93,8 @@ def test_sqlite_runs_in_wal_with_a_busy_timeout(tmp_path: Path) -> None:
         assert conn.exec_driver_sql("PRAGMA foreign_keys").scalar() == 1
 
 
-def test_processes_opening_a_new_database_at_once_all_succeed(tmp_path: Path) -> None:
-    url = _url(tmp_path)
+def test_processes_opening_a_new_database_at_once_all_succeed(db_url: str) -> None:
+    url = db_url
     code = (
         "import sys; from torcs_lab.db import open_engine; "
         "from torcs_lab.db.engine import current_revisions; "
@@ -104,9 +111,10 @@ def test_processes_opening_a_new_database_at_once_all_succeed(tmp_path: Path) ->
     ]
     outs = [p.communicate(timeout=120) for p in procs]
     assert [p.returncode for p in procs] == [0, 0, 0], [o[1] for o in outs]
-    assert [o[0].strip() for o in outs] == ["0002"] * 3
+    assert [o[0].strip() for o in outs] == [HEAD] * 3
 
 
+@pytest.mark.sqlite_only
 def test_db_url_from_environment(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
     from torcs_lab.db import resolve_db_url
 
@@ -130,4 +138,66 @@ def test_migrations_render_for_postgresql() -> None:
     for table in ("experiments", "runs", "episodes", "evaluations", "baselines"):
         assert f"CREATE TABLE {table}" in sql
     assert "CREATE INDEX ix_runs_status ON runs (status)" in sql
-    assert "UPDATE alembic_version SET version_num='0002'" in sql
+    assert f"UPDATE alembic_version SET version_num='{HEAD}'" in sql
+
+
+_EPISODE_SQL = (
+    "INSERT INTO episodes (run_id, episode_index, global_step, track, episode_return, "
+    "length, termination, distance_m, laps, mean_speed_kmh, damage, wall_s, reward_weights, "
+    "created) VALUES (:r, :i, :i * 100, 'g-track-1', 1.5, 100, 'time_limit', 10, 0, 20, 0, "
+    "0.1, '{}', '2026-01-01 00:00:00')"
+)
+
+
+def _old_runs(engine) -> None:  # type: ignore[no-untyped-def]
+    """Two runs with three episodes each, written as revision 0003 stores them."""
+    with engine.begin() as conn:
+        conn.execute(text("INSERT INTO experiments (name, description, created) "
+                          "VALUES ('old', '', '2026-01-01 00:00:00')"))
+        for rid in (1, 2):
+            conn.execute(text(
+                "INSERT INTO runs (id, experiment_id, variant, seed, status, config, "
+                "config_hash, steps, created, attempts, checkpoint_dir, resume, "
+                "cancel_requested, steps_done) VALUES (:r, 1, 'v', :r, 'done', '{}', 'h', "
+                "300, '2026-01-01 00:00:00', 1, :d, false, false, 300)"),
+                {"r": rid, "d": f"/somewhere/runs/run{rid}"})
+            for i in range(3):
+                conn.execute(text(_EPISODE_SQL), {"r": rid, "i": i})
+
+
+def test_0004_gives_every_run_a_unique_id_and_keeps_its_episodes(db_url: str) -> None:
+    engine = open_engine(db_url, migrate=False)
+    upgrade(engine, "0003")
+    _old_runs(engine)
+    upgrade(engine)
+    assert current_revisions(engine) == (HEAD,)
+    with engine.connect() as conn:
+        uids = [u for (u,) in conn.execute(text("SELECT uid FROM runs ORDER BY id"))]
+        assert conn.scalar(text("SELECT count(*) FROM episodes")) == 6
+        dirs = [d for (d,) in conn.execute(text("SELECT checkpoint_dir FROM runs ORDER BY id"))]
+    assert len(set(uids)) == 2 and all(len(u) == 32 and int(u, 16) >= 0 for u in uids)
+    assert dirs == ["/somewhere/runs/run1", "/somewhere/runs/run2"]  # left as recorded
+    assert "ux_runs_uid" in {ix["name"] for ix in inspect(engine).get_indexes("runs")}
+
+    # down again: the column goes, nothing else (no table rebuild cascading into episodes)
+    downgrade(engine, "0003")
+    assert "uid" not in {c["name"] for c in inspect(engine).get_columns("runs")}
+    with engine.connect() as conn:
+        assert conn.scalar(text("SELECT count(*) FROM episodes")) == 6
+        assert conn.scalar(text("SELECT count(*) FROM runs")) == 2
+    assert upgrade(engine) is True
+    with engine.connect() as conn:
+        assert conn.scalar(text("SELECT count(DISTINCT uid) FROM runs")) == 2
+        assert conn.scalar(text("SELECT count(*) FROM episodes")) == 6
+
+
+def test_new_runs_get_their_own_uid(db_url: str) -> None:
+    from torcs_lab.common.config import RunConfig
+    from torcs_lab.experiments.loader import PlannedRun
+    from torcs_lab.experiments.queue import queue_runs, run_uid
+
+    engine = open_engine(db_url)
+    cfg = RunConfig(steps=100, tracks=["g-track-1"])
+    ids = queue_runs(engine, [PlannedRun("e", "v", s, cfg) for s in (0, 1)]).queued
+    uids = [run_uid(engine, i) for i in ids]
+    assert len(set(uids)) == 2 and all(u and len(u) == 32 for u in uids)

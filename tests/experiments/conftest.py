@@ -1,3 +1,6 @@
+"""Queue and runner tests run on SQLite and on PostgreSQL: ``db_url`` is the root
+conftest's parametrized fixture (tests/conftest.py)."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -24,11 +27,6 @@ label = "variant A"
 label = "variant B"
 reward.center = 0.5
 """
-
-
-@pytest.fixture
-def db_url(tmp_path: Path) -> str:
-    return f"sqlite:///{tmp_path / 'results' / 'torcs-lab.db'}"
 
 
 @pytest.fixture

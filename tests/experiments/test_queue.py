@@ -14,13 +14,22 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from sqlalchemy import update
+from sqlalchemy import select, update
 
 from torcs_lab import db
 from torcs_lab.db.models import Run
 from torcs_lab.experiments.loader import load_experiments
-from torcs_lab.experiments.queue import cancel_run, claim_next, queue_runs, requeue_stale
-from torcs_lab.experiments.runner import run_runs, run_worker
+from torcs_lab.experiments.queue import (
+    cancel_run,
+    claim_next,
+    display_status,
+    new_worker_id,
+    parse_worker_id,
+    queue_runs,
+    requeue_stale,
+    worker_state,
+)
+from torcs_lab.experiments.runner import provenance, run_runs, run_worker
 
 STANDIN = f"{Path(__file__).with_name('standin_trainer.py')}:StandInTrainer"
 WORKER = """
@@ -126,29 +135,91 @@ episode = { kind = "constant", max_steps = 1000 }
     runs = db.list_runs(db.open_engine(db_url))
     assert {r.status for r in runs} == {"done"} and {r.attempts for r in runs} == {1}
     assert len({r.worker_id for r in runs}) == 2
-    assert all(r.host and r.git_commit is not None for r in runs)
+    # the tree's commit, or None in a copy without .git: what provenance() finds either way
+    commit = provenance()["git_commit"]
+    assert all(r.host and r.git_commit == commit for r in runs)
 
 
-def test_killed_workers_run_is_requeued_then_finished(
-    db_url: str, mini_toml: Path, tmp_path: Path
+def test_killed_workers_run_is_requeued_at_once_and_resumes(
+    db_url: str, mini_toml: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    """kill -9 of a worker: its process is gone from this machine, so its run is re-queued
+    at once (no heartbeat timeout) to resume from its checkpoint; the episodes up to the
+    checkpoint stay as they were, the later ones are replaced."""
     _queue_mini(db_url, mini_toml, variants=["a"], seeds=[0])
     engine = db.open_engine(db_url)
-    p = _worker(db_url, {"STANDIN_EPISODE_S": "0.5"}, heartbeat_s=0.2)
-    _wait_for(lambda: db.episode_count(engine, 1) >= 1, what="the first episode")
+    log = tmp_path / "standin.log"
+    p = _worker(db_url, {"STANDIN_EPISODE_S": "0.4", "STANDIN_LOG": str(log)}, heartbeat_s=30)
+    _wait_for(lambda: db.episode_count(engine, 1) >= 3, what="three episodes")
     assert db.get_run(engine, 1).status == "running"
     p.send_signal(signal.SIGKILL)
     p.communicate(timeout=30)
-    assert requeue_stale(engine, stale_after_s=60) == []  # heartbeat is fresh: still alive
-    time.sleep(1.2)
-    assert requeue_stale(engine, stale_after_s=1.0) == [(1, "queued")]
     info = db.get_run(engine, 1)
-    assert info.status == "queued" and "stopped sending heartbeats" in (info.error or "")
-    summary = run_worker(db_url, trainer_spec=STANDIN, stale_after_s=1.0)
+    assert display_status(info.status, info.worker_id, info.started, info.heartbeat) == "stale"
+    before = db.episodes_frame(engine, [1])
+    assert requeue_stale(engine, stale_after_s=3600) == [(1, "queued")]
+    info = db.get_run(engine, 1)
+    assert info.status == "queued" and "died (its process is gone)" in (info.error or "")
+    monkeypatch.setenv("STANDIN_LOG", str(log))
+    summary = run_worker(db_url, trainer_spec=STANDIN)
     assert summary.finished == {1: "done"}
     info = db.get_run(engine, 1)
-    assert info.attempts == 2 and info.error is None
-    assert db.episodes_frame(engine, [1])["index"].tolist() == list(range(6))
+    assert info.attempts == 2 and info.error is None and info.steps_done == 6000
+    after = db.episodes_frame(engine, [1])
+    assert after["index"].tolist() == list(range(6))  # contiguous, none twice
+    resumed_at = int(log.read_text().split(f"{os.getpid()} resumed ")[1].split()[0])
+    assert resumed_at == 2  # the stand-in checkpoints every 2 episodes
+    kept = before[before["index"] < resumed_at]
+    assert after[after["index"] < resumed_at]["created"].tolist() == kept["created"].tolist()
+
+
+def test_a_silent_worker_of_another_machine_goes_stale_and_resumes(
+    db_url: str, mini_toml: Path
+) -> None:
+    _queue_mini(db_url, mini_toml, variants=["a"], seeds=[0])
+    engine = db.open_engine(db_url)
+    assert claim_next(engine, "elsewhere:4242:abcdef:0badf00d") == 1
+    info = db.get_run(engine, 1)
+    assert display_status(info.status, info.worker_id, info.started, info.heartbeat) == "running"
+    assert requeue_stale(engine, stale_after_s=60) == []  # fresh heartbeat: alive elsewhere
+    time.sleep(0.3)
+    assert requeue_stale(engine, stale_after_s=0.1) == [(1, "queued")]
+    with engine.connect() as c:
+        assert c.scalar(select(Run.resume).where(Run.id == 1)) is True
+
+
+def test_queue_with_resume_right_after_a_kill_revives_the_run(
+    db_url: str, mini_toml: Path
+) -> None:
+    """`torcs-lab run EXP --resume` straight after a kill -9: not "already running"."""
+    _queue_mini(db_url, mini_toml, variants=["a"], seeds=[0])
+    engine = db.open_engine(db_url)
+    p = _worker(db_url, {"STANDIN_EPISODE_S": "0.4"}, heartbeat_s=30)
+    _wait_for(lambda: db.episode_count(engine, 1) >= 1, what="an episode")
+    p.send_signal(signal.SIGKILL)
+    p.communicate(timeout=30)
+    exp = load_experiments(mini_toml).get("mini")
+    res = queue_runs(engine, exp.runs(variants=["a"], seeds=[0]))  # even without --resume
+    assert res.revived == [1] and res.queued == [1] and res.waiting == []
+    assert "its worker" in res.messages[0] and "re-queued to resume" in res.messages[0]
+    with engine.connect() as c:
+        assert c.scalar(select(Run.resume).where(Run.id == 1)) is True
+    # a queued run keeps its resume flag when queued again without --resume
+    assert queue_runs(engine, exp.runs(variants=["a"], seeds=[0])).waiting == [1]
+    with engine.connect() as c:
+        assert c.scalar(select(Run.resume).where(Run.id == 1)) is True
+
+
+def test_worker_ids_name_the_process(db_url: str) -> None:
+    wid = new_worker_id()
+    assert worker_state(wid) == "alive"
+    ref = parse_worker_id(wid)
+    assert ref is not None and ref.pid == os.getpid() and ref.space
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True).stdout.strip()
+    assert worker_state(wid.replace(f":{os.getpid()}:", f":{dead}:")) == "dead"
+    assert worker_state("ghost") == "unknown"
+    assert worker_state(f"otherhost:{dead}:abcdef:12345678") == "unknown"
 
 
 def test_stale_run_fails_after_max_attempts(db_url: str, mini_toml: Path) -> None:

@@ -102,14 +102,7 @@ def test_missing_runs_are_listed_and_noted_in_the_caption(trained) -> None:  # t
 def test_figure7_files_are_written_with_three_stacked_panels(trained) -> None:  # type: ignore[no-untyped-def]
     engine, exp, tmp = trained
     with pytest.warns(UserWarning):
-        rep = figure_for(
-            engine,
-            exp.name,
-            expected=[(r.variant, r.seed) for r in exp.runs()],
-            labels={v.name: v.label for v in exp.variants.values()},
-            figure=7,
-            out_dir=tmp / "figs",
-        )
+        rep = figure_for(engine, exp.name, outline=exp.outline(), figure=7, out_dir=tmp / "figs")
     assert [p.name for p in rep.paths] == ["figure7.png", "figure7.pdf"]
     assert all(p.stat().st_size > 5000 for p in rep.paths)
     assert rep.data.title.startswith("Figure 7. Reward function experiments")

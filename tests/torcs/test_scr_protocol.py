@@ -64,6 +64,21 @@ def test_state_parser_handles_foreign_servers() -> None:
     assert obs["track"].tolist() == [10.0] * 19
 
 
+
+def test_state_parser_reports_each_new_layout() -> None:
+    seen: list[dict[str, slice]] = []
+    p = scr.StateParser(on_layout=seen.append)
+    assert p.layout is None
+    for _ in range(3):
+        p.parse(RECORDED)
+    assert len(seen) == 1  # learnt once, then the fast path
+    assert seen[0] == p.slices() and seen[0]["angle"] == slice(0, 1)
+    assert [g for g, _, _ in p.layout] == list(STATE_FIELDS)
+    groups = scr.parse_groups(RECORDED)
+    order = ["track"] + [f for f in STATE_FIELDS if f != "track"]
+    p.parse(b"".join(f"({k} {' '.join(map(str, groups[k]))})".encode() for k in order))
+    assert len(seen) == 2 and seen[1]["track"] == slice(0, 19) and p.layout[0][0] == "track"
+
 def test_state_parser_rejects_incomplete_message() -> None:
     with pytest.raises(ProtocolError, match="lacks"):
         scr.StateParser().parse(b"(angle 0.1)(speedX 3)")
@@ -88,6 +103,13 @@ def test_action_round_trip() -> None:
     }
     assert scr.parse_action(b"(steer 0.1)")["gear"] == 1.0  # protocol default
 
+
+
+def test_fast_action_formatter_matches_format_action() -> None:
+    fmt = scr.fast_action_formatter()
+    for args in ((-0.25, 0.5, 0.125, 3, 0.0, 0, 0), (1.0, 0.0, 1.0, -1, 0.5, 10, 1),
+                 (0.1234567, 0.9999999, 0.0, 6, 0.0, 0, 0)):
+        assert fmt(*args) == scr.format_action(*args)
 
 def test_init_message_and_validation() -> None:
     assert scr.init_message() == (

@@ -170,7 +170,7 @@ def test_two_envs_in_parallel() -> None:
     try:
         oa, _ = a.reset()
         ob, _ = b.reset()
-        assert a._client.port != b._client.port
+        assert a.race.client.port != b.race.client.port
         for _ in range(100):
             oa, *_ = a.step(scripted_action(oa))
             ob, *_ = b.step(scripted_action(ob))
@@ -231,7 +231,7 @@ def test_hung_simulator_raises_timeout() -> None:
     env = TorcsEnv("g-track-1", timeout_s=0.5)
     try:
         env.reset()
-        pid = env._proc.proc.pid
+        pid = env.race.process.proc.pid
         os.kill(pid, signal.SIGSTOP)
         try:
             with pytest.raises(TorcsTimeout, match="hung"):
@@ -249,7 +249,7 @@ def test_hung_simulator_raises_timeout() -> None:
 def test_crash_mid_episode_raises_and_reset_recovers(env: TorcsEnv) -> None:
     env.reset()
     env.step([0, 0.5, 0])
-    os.kill(env._proc.proc.pid, signal.SIGKILL)
+    os.kill(env.race.process.proc.pid, signal.SIGKILL)
     time.sleep(0.1)
     with pytest.raises(TorcsCrashed, match="exit status"):
         for _ in range(3):
@@ -261,8 +261,8 @@ def test_crash_mid_episode_raises_and_reset_recovers(env: TorcsEnv) -> None:
 def test_close_leaves_no_torcs_behind() -> None:
     env = TorcsEnv("g-track-1")
     env.reset()
-    pid = env._proc.proc.pid
-    local = env._proc.local_dir
+    pid = env.race.process.proc.pid
+    local = env.race.process.local_dir
     assert alive(pid)
     env.close()
     env.close()  # twice is fine
@@ -277,7 +277,7 @@ def test_exception_in_episode_still_cleans_up() -> None:
         env = TorcsEnv("g-track-1")
         try:
             env.reset()
-            pid = env._proc.proc.pid
+            pid = env.race.process.proc.pid
             raise RuntimeError("trainer bug")
         finally:
             env.close()
@@ -408,6 +408,57 @@ def test_auto_gear_rule() -> None:
     assert auto_gear(4, 6000) == 4
 
 
+
+def test_env_facts_come_from_common() -> None:
+    from torcs_lab.common import control
+    from torcs_lab.torcs import env as env_module
+
+    assert env_module.ROBOT_TICK_S == 1.0 / control.ROBOT_HZ
+    e = TorcsEnv("g-track-1", manual_gear=True, control_hz=10)
+    assert e.action_repeat == control.action_repeat(10) == 5
+    assert e.action_space.low.tolist() == [*control.ACTION_LOW, -1.0]
+    assert e.action_space.high.tolist() == [*control.ACTION_HIGH, 6.0]
+    e.close()
+
+
+def test_step_uses_the_one_gearbox(env: TorcsEnv, monkeypatch: pytest.MonkeyPatch) -> None:
+    """step() shifts through auto_gear, with the last observation's gear and rpm."""
+    from torcs_lab.torcs import env as env_module
+
+    calls: list[tuple[float, float]] = []
+
+    def spy(gear: float, rpm: float) -> int:
+        calls.append((gear, rpm))
+        return 2  # not what the rule picks at the start (1)
+
+    obs, _ = env.reset()
+    monkeypatch.setattr(env_module, "auto_gear", spy)
+    seen = []
+    for _ in range(30):
+        seen.append((float(obs["gear"][0]), float(obs["rpm"][0])))
+        obs, *_ = env.step([0.0, 1.0, 0.0])
+    assert calls == seen
+    assert obs["gear"][0] == 2  # the spy's choice reached the car
+
+
+def test_launch_retries_when_the_port_is_taken(monkeypatch: pytest.MonkeyPatch) -> None:
+    import socket
+
+    taken = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    taken.bind(("127.0.0.1", 0))
+    ports = [taken.getsockname()[1]]
+    real = launcher.free_udp_port
+    monkeypatch.setattr(launcher, "free_udp_port", lambda: ports.pop() if ports else real())
+    env = TorcsEnv("g-track-1")
+    try:
+        obs, info = env.reset()  # first try: torcs-bin cannot bind and exits; then another port
+        assert not ports and env.race.client.port != taken.getsockname()[1]
+        assert info["step"] == 0
+        env.step(scripted_action(obs))
+    finally:
+        env.close()
+        taken.close()
+
 def test_env_upshifts_under_full_throttle(env: TorcsEnv) -> None:
     obs, _ = env.reset()
     gears = set()
@@ -419,16 +470,16 @@ def test_env_upshifts_under_full_throttle(env: TorcsEnv) -> None:
 
 def test_next_race_is_prelaunched(env: TorcsEnv) -> None:
     obs, _ = env.reset()
-    first = env._proc.proc.pid
-    assert env._other is not None and env._other.alive()
-    standby = env._other.proc.pid
+    first = env.race.process.proc.pid
+    assert env.race.standby_process is not None and env.race.standby_process.alive()
+    standby = env.race.standby_process.proc.pid
     assert len(torcs_children()) == 2
     obs, *_ = _drive(env, obs, 300)
     obs, info = env.reset()
-    assert env._proc.proc.pid == standby and not alive(first)
+    assert env.race.process.proc.pid == standby and not alive(first)
     assert info["step"] == 0 and obs["distRaced"][0] < -24  # a fresh race, at the grid
     env.reset(options={"track": "forza"})  # other track: the standby does not fit
-    assert env._proc.proc.pid not in (first, standby)
+    assert env.race.process.proc.pid not in (first, standby)
     assert len(torcs_children()) == 1  # tracks change: no pre-launch until one repeats
     env.reset(options={"track": "forza"})
     assert len(torcs_children()) == 2
@@ -439,11 +490,13 @@ def test_pure_python_path_matches_compiled(monkeypatch: pytest.MonkeyPatch) -> N
     runs = []
     for compiled in (True, False):
         if not compiled:
-            monkeypatch.setattr(scr, "_accelerators", lambda: (None, None))
+            monkeypatch.setattr(scr, "accelerators", lambda: scr.Accelerators(None, None))
+        # what TorcsEnv builds its parser and action formatter from
+        assert scr.StateParser().native is compiled
+        assert (scr.fast_action_formatter() is scr.format_action) is not compiled
         env = TorcsEnv("g-track-1")
         try:
             obs, _ = env.reset()
-            assert (env._parser._fast is None) is not compiled
             seq = []
             for _ in range(300):
                 obs, *_ = env.step(scripted_action(obs))

@@ -19,7 +19,7 @@ from torcs_lab.torcs.env import TorcsEnv
 env = TorcsEnv("g-track-1")
 obs, _ = env.reset()
 env.step([0.0, 0.5, 0.0])
-print(env._proc.proc.pid, flush=True)
+print(env.race.process.proc.pid, flush=True)
 time.sleep(120)
 """
 

@@ -23,3 +23,4 @@ def test_bench_train_json(torcs_robot: None) -> None:
     assert out["parallel_ratio"] == pytest.approx(
         out["parallel_steps_per_s"] / out["steps_per_s"])
     assert len(out["single_samples"]) == 1 and len(out["parallel_samples"]) == 1
+    assert set(out["machine"]) == {"cpu", "cores", "python", "torch", "load_avg_1m"}

@@ -94,3 +94,25 @@ def test_episode_limit_schedules() -> None:
     assert [grow.limit(k) for k in (0, 1, 3, 100)] == [1500, 1510, 1530, 2500]
     capped = EpisodeSchedule(kind="growing", start=1500, increment=10, cap=1520)
     assert [capped.limit(k) for k in (0, 1, 2, 3, 50)] == [1500, 1510, 1520, 1520, 1520]
+
+
+def test_extra_terms_are_off_by_default_and_add_up_when_on() -> None:
+    from torcs_lab.common.config import RunConfig
+    from torcs_lab.training.reward import episode_reward
+
+    assert RunConfig().reward.identity() == {"speed": 1.0, "lateral": 1.0, "center": 1.0,
+                                             "units": "kmh"}  # the paper's reward, as hashed
+    plain = episode_reward(RunConfig(), 0)
+    assert plain.weights.as_dict() == {"speed": 1.0, "lateral": 1.0, "center": 1.0}
+    cfg = RunConfig.model_validate({"control_hz": 25.0, "reward": {
+        "progress": 0.5, "offroad": 2.0, "scale": 0.01, "center": 0.0}})
+    fn = episode_reward(cfg, 0)
+    obs = {"speedX": np.array([72.0]), "angle": np.array([0.0]),
+           "trackPos": np.array([0.5]), "distRaced": np.array([100.0])}
+    first = fn(obs)  # no previous distance: no progress term yet
+    assert first == pytest.approx(0.01 * 72.0)
+    # 0.8 m in one 1/25 s step = 20 m/s = 72 km/h along the track; now off the road too
+    obs2 = dict(obs, distRaced=np.array([100.8]), trackPos=np.array([1.2]))
+    assert fn(obs2) == pytest.approx(0.01 * (72.0 + 0.5 * 72.0 - 2.0 * 72.0))
+    assert fn.weights.as_dict() == {"speed": 1.0, "lateral": 1.0, "center": 0.0,
+                                    "progress": 0.5, "offroad": 2.0, "scale": 0.01}

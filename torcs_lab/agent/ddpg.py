@@ -25,13 +25,54 @@ import numpy as np
 import torch
 from torch import nn
 
-from torcs_lab.agent.fast_update import FlatAdam, FusedDDPGUpdate
+from torcs_lab.agent.fast_update import FlatAdam, FusedDDPGUpdate, flatten_parameters
 from torcs_lab.agent.networks import Actor, Critic
 from torcs_lab.agent.noise import GaussianNoise, OUNoise, ParamNoise
 from torcs_lab.agent.replay import ReplayBuffer
 from torcs_lab.common.config import AgentConfig
 
 CHECKPOINT_FORMAT = 1
+UPDATE_IMPLS = ("fused", "native", "python", "autograd")
+"""``update_impl``: ``fused`` (hand-derived gradients; the native one-call backend where it is
+built, else the Python one), ``native`` / ``python`` (that backend of ``fused``, no fallback),
+``autograd`` (the torch.autograd reference)."""
+
+
+class AgentFileError(ValueError):
+    """An agent file that cannot be loaded (damaged, truncated, not an agent file)."""
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make a rename in ``folder`` durable (POSIX: fsync the directory)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _load_failure(path: Path, exc: BaseException) -> str:
+    """Why torch could not read ``path``, in a few words (never torch's advice to load
+    with ``weights_only=False``: that would run code from a file that is not ours)."""
+    try:
+        size = path.stat().st_size
+    except OSError:
+        size = -1
+    text = str(exc).splitlines()[0] if str(exc) else ""
+    if size == 0:
+        return "the file is empty"
+    if isinstance(exc, EOFError) or "unexpected end" in text.lower():
+        return f"it ends too early ({size} bytes: truncated)"
+    if "zip archive" in text or "central directory" in text:
+        return f"it is truncated or not a torch archive ({size} bytes)"
+    if "weights only" in text.lower() or "unpickl" in type(exc).__name__.lower():
+        return "its contents are not a torcs-lab agent (unpickling failed)"
+    return f"{type(exc).__name__}: {text[:160]}"
 
 
 def resolve_device(device: str) -> torch.device:
@@ -67,8 +108,10 @@ class DDPGAgent:
     ``seed`` fixes network init, replay sampling and noise; on CPU the same seed and the same
     call sequence give bitwise the same actions and losses. ``update_impl``: ``fused`` (the
     default; hand-derived gradients over flat parameter buffers, see ``fast_update``; used for
-    norm = layer / none) or ``autograd`` (plain torch.autograd; always used for norm = batch).
-    Both compute the same update.
+    norm = layer / none: one native call per update where ``make native`` built the C++
+    extension, else the Python version), ``native`` or ``python`` (that version of ``fused``,
+    no fallback), or ``autograd`` (plain torch.autograd; always used for norm = batch). All
+    compute the same update; ``update_backend`` says which one runs.
     """
 
     def __init__(self, obs_dim: int, action_low: np.ndarray, action_high: np.ndarray,
@@ -93,9 +136,12 @@ class DDPGAgent:
         self.output_activations = kinds
         self.device = resolve_device(device)
         self.seed = int(seed)
-        if update_impl not in ("fused", "autograd"):
-            raise ValueError(f"update_impl = {update_impl!r}; allowed: fused, autograd")
-        self.update_impl = "autograd" if cfg.norm == "batch" else update_impl
+        if update_impl not in UPDATE_IMPLS:
+            raise ValueError(f"update_impl = {update_impl!r}; allowed: {', '.join(UPDATE_IMPLS)}")
+        # "native" / "python" pick the fused update's backend; both are "fused" in checkpoints
+        backend = update_impl if update_impl in ("native", "python") else "auto"
+        self.update_impl = "autograd" if cfg.norm == "batch" or update_impl == "autograd" \
+            else "fused"
 
         self._np_rng = np.random.default_rng(self.seed)
         self._gen = torch.Generator().manual_seed(self.seed)
@@ -123,7 +169,7 @@ class DDPGAgent:
             self._fused = FusedDDPGUpdate(
                 self.actor, self.critic, self.actor_target, self.critic_target,
                 gamma=cfg.gamma, tau=cfg.tau, actor_lr=cfg.actor_lr, critic_lr=cfg.critic_lr,
-                weight_decay=cfg.weight_decay, activation=cfg.activation)
+                weight_decay=cfg.weight_decay, activation=cfg.activation, backend=backend)
             self.actor_opt, self.critic_opt = self._fused.actor_opt, self._fused.critic_opt
         else:
             self.actor_opt = _adam(list(self.actor.parameters()), cfg.actor_lr, 0.0,
@@ -153,11 +199,25 @@ class DDPGAgent:
             self._scratch = copy.deepcopy(self.actor).requires_grad_(False).eval()
             self.param_noise.perturb(self.actor, self._perturbed, self._gen)
 
+        # acting through the native backend: the flat parameters of each actor it may use
+        self._act_flat: dict[int, torch.Tensor] = {}
+        if self._fused is not None and self._fused.backend == "native":
+            self._act_flat[id(self.actor)] = self._fused.actor_flat
+            if self._perturbed is not None:
+                self._act_flat[id(self._perturbed)] = flatten_parameters(self._perturbed)[0]
+
         self.buffer = ReplayBuffer(cfg.buffer_size, self.obs_dim, self.action_dim,
                                    cfg.batch_size, self.device)
         self.total_steps = 0
         self.updates = 0
         self.episodes = 0
+        self.meta: dict[str, Any] = {}  # what ``save(meta=...)`` stored (see ``load``)
+
+    @property
+    def update_backend(self) -> str:
+        """What runs ``update()``: ``native`` (the C++ extension), ``python`` (the fused update
+        in torch ops) or ``autograd``."""
+        return self._fused.backend if self._fused is not None else "autograd"
 
     # ------------------------------------------------------------------ acting
 
@@ -172,9 +232,13 @@ class DDPGAgent:
         ``explore=True`` adds action noise (OU/Gaussian, advancing the process) or uses the
         perturbed actor (parameter noise); ``explore=False`` is the deterministic policy.
         """
-        x = torch.as_tensor(np.asarray(obs, dtype=np.float32)).reshape(1, self.obs_dim)
+        x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).reshape(1, self.obs_dim)
         net = self._perturbed if (explore and self._perturbed is not None) else self.actor
-        a = net(x.to(self.device))[0].cpu().numpy()
+        flat = self._act_flat.get(id(net))
+        if flat is not None:  # the native backend: one call instead of ~10 torch ops
+            a = self._fused.actor_forward_native(flat, x)[0].numpy()  # type: ignore[union-attr]
+        else:
+            a = net(x.to(self.device))[0].cpu().numpy()
         if explore and self.noise is not None:
             a = a + self.noise_scale() * self.noise.sample()
         return np.clip(a, self.action_low, self.action_high).astype(np.float32, copy=False)
@@ -208,10 +272,10 @@ class DDPGAgent:
         cfg = self.config
         if self.total_steps < cfg.warmup_steps or len(self.buffer) < cfg.batch_size:
             return None
-        b = self.buffer.sample(self._gen)
         if self._fused is not None:
-            values = self._fused.step(b.obs, b.action, b.reward, b.next_obs, b.terminated)
+            values = self._fused.step_replay(self.buffer, self._gen)
         else:
+            b = self.buffer.sample(self._gen)
             values = self._autograd_step(b.obs, b.action, b.reward, b.next_obs, b.terminated)
         self.updates += 1
         out = dict(zip(("critic_loss", "actor_loss", "q_mean"), values.tolist(), strict=True))
@@ -303,35 +367,84 @@ class DDPGAgent:
             "replay": self.buffer.state_dict() if include_replay else None,
         }
 
-    def save(self, path: str | os.PathLike[str], include_replay: bool = False) -> None:
+    def save(self, path: str | os.PathLike[str], include_replay: bool = False,
+             meta: dict[str, Any] | None = None) -> None:
         """Write a checkpoint: networks, targets, optimisers, noise state, RNG states
         (agent's own, and the global torch/numpy/python ones), step counters, and with
-        ``include_replay`` the replay buffer. Written atomically (temp file + rename)."""
+        ``include_replay`` the replay buffer. ``meta`` (plain JSON-like values) is stored
+        with it and comes back as ``agent.meta`` (the trainer records the run's id and
+        config hash there). Written atomically: a temporary file, fsync, rename."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp")
-        torch.save(self.state_dict(include_replay), tmp)
+        st = self.state_dict(include_replay)
+        st["meta"] = dict(meta or {})
+        with open(tmp, "wb") as f:
+            torch.save(st, f)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, path)
+        _fsync_dir(path.parent)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str], device: str = "cpu") -> DDPGAgent:
         """Restore an agent saved with ``save``; it continues exactly where it stopped
         (bitwise on CPU when the replay buffer was included). Also restores the global
-        torch/numpy/python RNG states saved with it."""
+        torch/numpy/python RNG states saved with it. Read with ``weights_only=True``
+        (tensors and plain containers only: loading runs no code from the file). A file
+        that is damaged or no agent file raises ``AgentFileError`` (one line)."""
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"checkpoint {path} does not exist")
-        st = torch.load(path, map_location="cpu", weights_only=True)
-        if st.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"checkpoint {path}: format {st.get('format')!r}, this version "
-                             f"reads {CHECKPOINT_FORMAT}")
-        agent = cls(st["obs_dim"], np.asarray(st["action_low"], dtype=np.float32),
-                    np.asarray(st["action_high"], dtype=np.float32),
-                    AgentConfig.model_validate(st["config"]),
-                    output_activations=st["output_activations"], device=device,
-                    seed=st["seed"], update_impl=st.get("update_impl", "fused"))
-        agent.load_state_dict(st)
+        try:
+            st = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as e:  # noqa: BLE001 - any unreadable file: say so in one line
+            raise AgentFileError(f"checkpoint {path} cannot be read: {_load_failure(path, e)}"
+                                 ) from None
+        if not isinstance(st, dict) or st.get("format") != CHECKPOINT_FORMAT:
+            what = st.get("format") if isinstance(st, dict) else type(st).__name__
+            raise AgentFileError(f"checkpoint {path}: format {what!r}, this version reads "
+                                 f"{CHECKPOINT_FORMAT}")
+        try:
+            agent = cls(st["obs_dim"], np.asarray(st["action_low"], dtype=np.float32),
+                        np.asarray(st["action_high"], dtype=np.float32),
+                        AgentConfig.model_validate(st["config"]),
+                        output_activations=st["output_activations"], device=device,
+                        seed=st["seed"], update_impl=st.get("update_impl", "fused"))
+            agent.load_state_dict(st)
+        except (KeyError, TypeError, ValueError, RuntimeError, AssertionError) as e:
+            raise AgentFileError(f"checkpoint {path} is incomplete or does not fit this "
+                                 f"agent ({type(e).__name__}: {str(e)[:200]})") from None
+        agent.meta = dict(st.get("meta") or {})
         return agent
+
+    # ------------------------------------------------------------------ in-memory rollback
+
+    def snapshot(self, rows_ahead: int) -> dict[str, Any]:
+        """Everything ``rollback`` needs to undo the next ``rows_ahead`` env steps: the
+        agent's state (networks, optimisers, noise, RNGs, counters) and the replay rows
+        those steps may overwrite. The trainer takes one at every episode start, so that
+        a run stopped mid-episode checkpoints exactly the state at that episode's start."""
+        buf = self.buffer
+        n = min(int(rows_ahead), buf.capacity)
+        idx = (buf.pos + np.arange(n)) % buf.capacity
+        return {
+            "state": copy.deepcopy(self.state_dict(include_replay=False)),
+            "replay_pos": buf.pos,
+            "replay_size": buf.size,
+            "replay_idx": idx,
+            "replay_rows": {k: v[idx].copy() for k, v in buf._np.items()},
+        }
+
+    def rollback(self, snap: dict[str, Any]) -> None:
+        """Return to the state of ``snapshot``: what was learnt, sampled and stored since
+        is undone (only valid for at most the ``rows_ahead`` steps it was taken for)."""
+        self.load_state_dict(snap["state"])
+        buf = self.buffer
+        for k, rows in snap["replay_rows"].items():
+            buf._np[k][snap["replay_idx"]] = rows
+        buf.pos = int(snap["replay_pos"])
+        buf.size = int(snap["replay_size"])
 
     def load_state_dict(self, st: dict[str, Any]) -> None:
         """Restore from ``state_dict`` output (networks must have the same shapes)."""

@@ -11,24 +11,127 @@ Same maths as the autograd version in ``ddpg.py`` (a test checks they agree), bu
   fused Adam kernel per network (one pass over memory) and the soft target update one
   ``lerp_`` per network.
 
-On the project's 2-core CPU the matmuls are about half the time; the flat Adam/target passes
-(memory bound: the matmuls evict them from cache) and per-op overhead share the rest.
+``backend``: ``native`` runs the whole update as one call of the C++ extension
+(``torcs_lab.agent.native``, built by ``make native``): the same products through MKL's sgemm
+into preallocated buffers, plain loops for everything else, and Adam + soft target update as
+one pass per layer while its gradient is still in cache. ``python`` is the update below (about
+70 torch ops per update; on CUDA and wherever the extension is not built). ``auto`` (default)
+is ``native`` when it can be, else ``python``. Both use the same flat buffers and optimiser
+state, so checkpoints move freely between them.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from torcs_lab.agent import native
 from torcs_lab.agent.networks import Actor, Critic
+from torcs_lab.agent.replay import ReplayBuffer
 
 _SELU_ALPHA = 1.6732632423543772
 _SELU_SCALE = 1.0507009873554805
 _aten = torch.ops.aten
+
+
+class Product(NamedTuple):
+    """One row-major matrix product C (m x n) = op(A) (m x k) @ op(B) (k x n) of the update
+    (``ta``/``tb``: A/B stored transposed; ``lda``/``ldb``/``ldc``: the row strides)."""
+
+    ta: bool
+    tb: bool
+    m: int
+    n: int
+    k: int
+    lda: int
+    ldb: int
+    ldc: int
+    what: str
+
+    @property
+    def flops(self) -> int:
+        return 2 * self.m * self.n * self.k
+
+
+def update_products(obs_dim: int, action_dim: int, actor_hidden: Sequence[int],
+                    critic_hidden: Sequence[int], batch: int) -> list[Product]:
+    """The matrix products of one fused update, in the order the native update runs them
+    (the Python update runs the same ones, some in another order): forward passes of the
+    target actor and critic on s', the actor on s, the critic on (s, a), its backward pass
+    with weight gradients, the updated critic on (s, mu(s)), its backward pass to dQ/da only
+    (the action joins at the critic's second layer), the actor's backward pass.
+
+    A linear layer ``out x in`` on ``B`` rows is ``X W^T`` forward (B x out, inner in), ``G^T X``
+    for its weight gradient (out x in, inner B) and ``G W`` for its input gradient (B x in,
+    inner out). The critic's first layer writes into the ``[h1, a]`` concatenation, so its
+    output stride is ``h1 + action_dim``; dL/dh1 and dQ/da read column blocks of W2.
+    """
+    B, A = int(batch), int(action_dim)
+    ah, ch = [int(h) for h in actor_hidden], [int(h) for h in critic_hidden]
+    h1, wc = ch[0], ch[0] + A
+    c_in = [obs_dim, wc, *ch[1:-1]]  # inputs of critic layers 0, 1, 2, ...
+    a_in = [obs_dim, *ah[:-1]]
+    out: list[Product] = []
+
+    def fwd(rows: int, o: int, i: int, ldc: int, what: str) -> None:
+        out.append(Product(False, True, rows, o, i, i, i, ldc, what))
+
+    def wgrad(o: int, i: int, ldi: int, what: str) -> None:
+        out.append(Product(True, False, o, i, B, o, ldi, i, what))
+
+    def igrad(i: int, o: int, ldw: int, what: str) -> None:
+        out.append(Product(False, False, B, i, o, o, ldw, i, what))
+
+    def actor_fwd(net: str) -> None:
+        for li, (i, o) in enumerate(zip(a_in, ah, strict=True)):
+            fwd(B, o, i, o, f"{net} layer {li} forward")
+        fwd(B, A, ah[-1], A, f"{net} output forward")
+
+    def critic_fwd(net: str) -> None:
+        fwd(B, h1, obs_dim, wc, f"{net} layer 0 forward")
+        for k in range(1, len(ch)):
+            fwd(B, ch[k], c_in[k], ch[k], f"{net} layer {k} forward")
+        fwd(B, 1, ch[-1], 1, f"{net} output forward")
+
+    def critic_bwd(weight_grads: bool) -> None:
+        tag = "critic" if weight_grads else "critic (actor step)"
+        if weight_grads:
+            wgrad(1, ch[-1], ch[-1], f"{tag} output weight grad")
+        igrad(ch[-1], 1, ch[-1], f"{tag} output input grad")
+        for k in range(len(ch) - 1, 0, -1):
+            if weight_grads:
+                wgrad(ch[k], c_in[k], c_in[k], f"{tag} layer {k} weight grad")
+            if k >= 2:
+                igrad(c_in[k], ch[k], c_in[k], f"{tag} layer {k} input grad")
+            elif weight_grads:
+                igrad(h1, ch[1], wc, f"{tag} layer 1 grad of h1")
+                wgrad(h1, obs_dim, obs_dim, f"{tag} layer 0 weight grad")
+            else:
+                igrad(A, ch[1], wc, f"{tag} layer 1 grad of the action (dQ/da)")
+
+    def actor_bwd() -> None:
+        wgrad(A, ah[-1], ah[-1], "actor output weight grad")
+        igrad(ah[-1], A, ah[-1], "actor output input grad")
+        for li in range(len(ah) - 1, -1, -1):
+            wgrad(ah[li], a_in[li], a_in[li], f"actor layer {li} weight grad")
+            if li > 0:
+                igrad(a_in[li], ah[li], a_in[li], f"actor layer {li} input grad")
+
+    actor_fwd("target actor")
+    critic_fwd("target critic")
+    actor_fwd("actor")
+    critic_fwd("critic")
+    critic_bwd(True)
+    critic_fwd("updated critic")
+    critic_bwd(False)
+    actor_bwd()
+    return out
 
 
 def flatten_parameters(module: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
@@ -105,6 +208,11 @@ class FlatAdam:
         self._step_t = torch.zeros((), dtype=torch.float32, device=param.device)
         self._fused = True
 
+    @property
+    def uses_fused_kernel(self) -> bool:
+        """False once the fused kernel failed on this build and the six-op formula took over."""
+        return self._fused
+
     @torch.no_grad()
     def step(self) -> None:
         """One Adam step on ``param`` from ``grad``, then the target update."""
@@ -152,9 +260,12 @@ class FusedDDPGUpdate:
 
     def __init__(self, actor: Actor, critic: Critic, actor_target: Actor,
                  critic_target: Critic, *, gamma: float, tau: float, actor_lr: float,
-                 critic_lr: float, weight_decay: float, activation: str) -> None:
+                 critic_lr: float, weight_decay: float, activation: str,
+                 backend: str = "auto") -> None:
         if any(isinstance(m, nn.modules.batchnorm._BatchNorm) for m in actor.modules()):
             raise ValueError("the fused update handles norm = 'layer' or 'none', not 'batch'")
+        if backend not in ("auto", "native", "python"):
+            raise ValueError(f"backend = {backend!r}; allowed: auto, native, python")
         self.gamma, self.tau, self.act = float(gamma), float(tau), activation
         self.actor, self.critic = actor, critic
         self.actor_target, self.critic_target = actor_target, critic_target
@@ -172,6 +283,41 @@ class FusedDDPGUpdate:
         self._out_gain = (actor.out_scale * actor.out_k).detach()
         self._layers = {id(m): self._actor_layers(m, activation) for m in (actor, actor_target)}
         self._rest = {id(m): self._critic_rest(m) for m in (critic, critic_target)}
+        self._native = self._make_native(backend)
+        self.backend = "native" if self._native is not None else "python"
+
+    def _make_native(self, backend: str) -> object | None:
+        """The C++ update over the same buffers, or None (``python``; CUDA; not built)."""
+        if backend == "python":
+            return None
+        why = None
+        if self.actor_flat.device.type != "cpu":
+            why = f"the native update runs on CPU, the agent is on {self.actor_flat.device}"
+        mod = native.load() if why is None else None
+        if mod is None:
+            if backend == "native":
+                raise RuntimeError(f"backend = 'native': {why or native.status()[1]}")
+            return None
+        layers = self._layers[id(self.actor)]
+        norms = [la.norm for la in layers if la.norm is not None]
+        eps = {float(n.eps) for n in norms}
+        if len(eps) > 1 or any(not n.elementwise_affine for n in norms):
+            if backend == "native":
+                raise RuntimeError("backend = 'native' needs affine layer norms with one eps")
+            return None
+        a, c = self.actor, self.critic
+        hidden = [c.l1.out_features, c.l2.out_features,
+                  *(lin.out_features for lin in self._rest[id(c)])]
+        ao, co = self.actor_opt, self.critic_opt
+        return mod.Update(
+            a.out.in_features if not layers else layers[0].lin.in_features,
+            a.out.out_features, [la.lin.out_features for la in layers], hidden,
+            native.ACTIVATION_CODES[self.act], bool(norms), eps.pop() if eps else 1e-5,
+            [self.actor_flat, self.actor_grad, ao.m, ao.v, self.actor_t_flat],
+            [self.critic_flat, self.critic_grad, co.m, co.v, self.critic_t_flat],
+            a.out_k.detach().contiguous(), a.out_scale.detach().contiguous(),
+            a.out_offset.detach().contiguous(), self.gamma, self.tau, ao.lr, co.lr,
+            co.weight_decay, ao.betas[0], ao.betas[1], ao.eps)
 
     # ---------------------------------------------------------------- structure
 
@@ -281,10 +427,35 @@ class FusedDDPGUpdate:
 
     # ---------------------------------------------------------------- the update
 
+    def step_replay(self, buffer: ReplayBuffer, generator: torch.Generator) -> torch.Tensor:
+        """One update on a minibatch drawn from ``buffer`` with ``generator`` (the same draw
+        as ``buffer.sample``; the native backend gathers the rows itself)."""
+        if self._native is not None:
+            idx = buffer.sample_indices(generator)
+            self.critic_opt.steps += 1
+            self.actor_opt.steps += 1
+            return self._native.step_indices(idx, *buffer.storage(),  # type: ignore[attr-defined]
+                                             self.actor_opt.steps, self.critic_opt.steps)
+        b = buffer.sample(generator)
+        return self.step(b.obs, b.action, b.reward, b.next_obs, b.terminated)
+
+    def actor_forward_native(self, flat: torch.Tensor, x: torch.Tensor) -> torch.Tensor | None:
+        """mu(x) by the native backend for the actor whose flat parameters are ``flat`` (the
+        online actor's ``actor_flat`` or a copy's, same layout); None without it."""
+        if self._native is None:
+            return None
+        return self._native.actor(flat, x)  # type: ignore[attr-defined]
+
     @torch.no_grad()
     def step(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor,
              next_obs: torch.Tensor, terminated: torch.Tensor) -> torch.Tensor:
-        """One update; returns tensor([critic_loss, actor_loss, q_mean])."""
+        """One update; returns tensor([critic_loss, actor_loss, q_mean]) (the native backend
+        reuses that tensor: read it before the next update)."""
+        if self._native is not None:
+            self.critic_opt.steps += 1
+            self.actor_opt.steps += 1
+            return self._native.step(obs, action, reward, next_obs, terminated,  # type: ignore[attr-defined]
+                                     self.actor_opt.steps, self.critic_opt.steps)
         critic, batch = self.critic, obs.shape[0]
         # TD target from the target networks
         a2, _, _ = self.actor_forward(self.actor_target, next_obs, keep=False)

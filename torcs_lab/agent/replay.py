@@ -70,14 +70,24 @@ class ReplayBuffer:
 
     def sample(self, generator: torch.Generator) -> Batch:
         """A uniform minibatch of ``batch_size`` rows (with replacement)."""
-        if self.size == 0:
-            raise RuntimeError("cannot sample from an empty replay buffer")
-        torch.randint(0, self.size, (self.batch_size,), generator=generator, out=self._idx)
+        self.sample_indices(generator)
         for k in _FIELDS:
             torch.index_select(self._t[k], 0, self._idx, out=self._out[k])
         if self.device.type != "cpu":
             return Batch(**{k: self._out[k].to(self.device) for k in _FIELDS})
         return Batch(**self._out)
+
+    def sample_indices(self, generator: torch.Generator) -> torch.Tensor:
+        """The row indices ``sample`` would copy out (the same draw from ``generator``)."""
+        if self.size == 0:
+            raise RuntimeError("cannot sample from an empty replay buffer")
+        return torch.randint(0, self.size, (self.batch_size,), generator=generator, out=self._idx)
+
+    def storage(self) -> tuple[torch.Tensor, ...]:
+        """The whole (capacity, width) CPU tensors of obs, action, reward, next_obs and
+        terminated (shared with the arrays ``add`` writes): for a consumer that gathers rows
+        itself."""
+        return tuple(self._t[k] for k in ("obs", "action", "reward", "next_obs", "terminated"))
 
     def sample_obs(self, n: int, generator: torch.Generator) -> torch.Tensor:
         """``n`` uniformly drawn stored observations (for parameter-noise adaptation)."""

@@ -1,21 +1,245 @@
-"""``torcs-lab bench ...``: benchmark commands (numbers go to docs/benchmarks.md)."""
+"""``torcs-lab bench env|update|learn|train|db``: the benchmark commands (numbers go to
+docs/benchmarks.md).
+
+The measuring lives beside what it measures (``torcs_lab.torcs.bench``,
+``torcs_lab.agent.bench``, ``torcs_lab.training.bench``, ``torcs_lab.db.bench``: plain
+functions returning the result dict that ``--json`` prints); these commands check the
+options, show progress and print. Every result has the same ``machine`` section
+(``torcs_lab.machine.machine_info``).
+"""
 
 from __future__ import annotations
 
+import json
+from typing import Any, Literal
+
 import typer
 
-bench_app = typer.Typer(
-    help="Benchmarks: medians over repeats, with the baseline measured in the same run.",
-    no_args_is_help=True,
+from torcs_lab.cli.options import check_control_hz, check_track, err, fail, new_app
+from torcs_lab.torcs.bench import DEFAULT_TRACK
+from torcs_lab.training.bench import DEFAULT_STEPS, DEFAULT_WARMUP
+
+UpdateImpl = Literal["fused", "native", "python", "autograd"]  # DDPGAgent's update_impl
+
+bench_app = new_app(
+    "Benchmarks: medians over repeats, with the baseline measured in the same run."
 )
+JSON_HELP = "Print one JSON object instead."
+
+
+def _machine_line(m: dict[str, Any]) -> str:
+    return (f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}, "
+            f"torch {m['torch']}, load avg {m['load_avg_1m']}")
+
+
+@bench_app.command("env")
+def bench_env(
+    control_hz: float = typer.Option(
+        50.0, "--control-hz", help="Control rate (must divide 50): 50 or 5 typically."
+    ),
+    envs: int = typer.Option(
+        2, "--envs", min=1, help="Parallel env processes for the parallel run (1 skips it)."
+    ),
+    steps: int = typer.Option(20_000, "--steps", min=1, help="Env steps per measurement."),
+    repeats: int = typer.Option(3, "--repeats", min=1, help="Repeats; medians are reported."),
+    track: str = typer.Option(DEFAULT_TRACK, "--track", metavar="TRACK", help="Track to drive."),
+    as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
+) -> None:
+    """TorcsEnv steps/s (1 env and K in parallel) and reset latency on real TORCS."""
+    from rich.progress import Progress
+
+    from torcs_lab.torcs.bench import run_bench
+    from torcs_lab.torcs.errors import TorcsError
+
+    check_control_hz(control_hz)
+    check_track(track)
+    total = repeats * 2 + (repeats if envs > 1 else 0)
+    try:
+        with Progress(console=err, transient=True) as prog:
+            task = prog.add_task("bench env", total=total)
+            res = run_bench(
+                control_hz, envs, steps, repeats, track, progress=lambda: prog.advance(task)
+            )
+    except TorcsError as e:
+        raise fail(str(e), 1) from None
+    if as_json:
+        typer.echo(json.dumps(res))
+        return
+    s = res["settings"]
+    typer.echo(_machine_line(res["machine"]))
+    typer.echo(f"settings: {s['control_hz']:g} Hz ({s['action_repeat']} tick(s) per step), "
+               f"track {s['track']}, {s['steps']:,} steps x {s['repeats']} repeats, "
+               f"{s['envs']} parallel envs")
+    typer.echo(f"raw SCR round trip (baseline): {res['raw_steps_per_s']:,.0f} steps/s")
+    typer.echo(f"TorcsEnv + scripted controller: {res['steps_per_s']:,.0f} steps/s "
+               f"({res['env_vs_raw']:.2f}x baseline)")
+    typer.echo(f"reset after an episode: {res['reset_ms']:.1f} ms median (max "
+               f"{res['reset_ms_max']:.1f}); back to back: {res['reset_back_to_back_ms']:.1f} ms")
+    if res["parallel_steps_per_s"] is not None:
+        typer.echo(f"{s['envs']} envs in parallel: {res['parallel_steps_per_s']:,.0f} steps/s "
+                   f"total ({res['parallel_vs_single']:.2f}x one env)")
+
+
+@bench_app.command("update")
+def bench_update(
+    batch: int = typer.Option(32, "--batch", min=1, help="Minibatch size."),
+    threads: int = typer.Option(None, "--threads", min=1,
+                                help="torch.set_num_threads (default: torch's choice)."),
+    repeats: int = typer.Option(5, "--repeats", min=1, help="Timed blocks; the median counts."),
+    updates: int = typer.Option(200, "--updates", min=1, help="Updates per timed block."),
+    impl: UpdateImpl = typer.Option("fused", "--impl", help="Our update implementation."),
+    sb3: bool = typer.Option(True, "--sb3/--no-sb3", help="Also time stable-baselines3."),
+    as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
+) -> None:
+    """Gradient updates/s of the paper's DDPG networks (29 inputs): ours vs the autograd
+    reference update ("eager") vs stable-baselines3 DDPG, measured side by side in this run."""
+    from torcs_lab.agent.bench import run_update_bench
+
+    with err.status("measuring") as status:
+        res = run_update_bench(batch, threads, repeats, updates, impl, sb3,
+                               progress=lambda m: status.update(f"measuring {m}"))
+    if as_json:
+        typer.echo(json.dumps(res))
+        return
+    s = res["settings"]
+    typer.echo(_machine_line(res["machine"]))
+    typer.echo(f"settings: batch {s['batch']}, threads {s['threads']}, median of "
+               f"{s['repeats']} x {s['updates_per_repeat']} updates, impl {s['update_impl']}")
+    typer.echo(f"ours        {res['updates_per_s']:8.1f} updates/s "
+               f"({res['ms_per_update']:.2f} ms per update, {s['update_impl']}: "
+               f"{s['update_backend']})")
+    fl = res["floor"]
+    typer.echo(f"floor       {res['floor_ms']:.2f} ms = {fl['products']} products "
+               f"({fl['mflop']:.1f} MFLOP) {res['gemm_floor_ms']:.2f} + fused Adam "
+               f"{res['adam_floor_ms']:.2f} + soft target update {res['target_floor_ms']:.2f}; "
+               f"ours / floor = {res['overhead_vs_floor']:.2f}x")
+    typer.echo(f"eager       {res['eager_updates_per_s']:8.1f} updates/s  "
+               f"ours/eager = {res['ratio_vs_eager']:.2f}x (autograd reference update)")
+    if res["ratio_vs_sb3"] is not None:
+        typer.echo(f"SB3 DDPG    {res['sb3_updates_per_s']:8.1f} updates/s  "
+                   f"ours/SB3 = {res['ratio_vs_sb3']:.2f}x")
+
+
+@bench_app.command("learn")
+def bench_learn(
+    seeds: int = typer.Option(3, "--seeds", min=1, help="Seeds 0..N-1."),
+    steps: int = typer.Option(30_000, "--steps", min=1, help="Env steps per seed."),
+    threads: int = typer.Option(None, "--threads", min=1, help="torch.set_num_threads."),
+    as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
+) -> None:
+    """Pendulum-v1 correctness check: mean return of the deterministic policy over 10
+    evaluation episodes after STEPS steps, per seed; passes when >= -250 for at least
+    2 of 3 seeds (exit code 1 otherwise)."""
+    from rich.progress import Progress
+
+    from torcs_lab.agent.bench import run_learn_bench, seeds_needed
+
+    with Progress(console=err, transient=True) as prog:
+        tasks: dict[int, Any] = {}
+
+        def progress(seed: int, step: int) -> None:
+            if seed not in tasks:
+                tasks[seed] = prog.add_task(f"seed {seed}", total=steps)
+            prog.update(tasks[seed], completed=step)
+
+        out = run_learn_bench(seeds, steps, threads, progress=progress)
+    if as_json:
+        typer.echo(json.dumps(out))
+    else:
+        for r in out["seeds"]:
+            typer.echo(f"seed {r['seed']}: mean eval return {r['mean_return']:8.1f} "
+                       f"({r['wall_s']:.0f} s, {r['updates']} updates)")
+        typer.echo(f"{'PASS' if out['passed'] else 'FAIL'}: >= {out['bar']} needed for "
+                   f"{seeds_needed(seeds)} of {seeds} seeds")
+    if not out["passed"]:
+        raise typer.Exit(1)
+
+
+@bench_app.command("train")
+def bench_train(
+    steps: int = typer.Option(DEFAULT_STEPS, "--steps", min=100,
+                              help="Steps per run measured after the warm-up."),
+    runs: int = typer.Option(2, "--runs", min=1,
+                             help="Runs in parallel for the parallel number (one core each)."),
+    repeats: int = typer.Option(3, "--repeats", min=1, help="Repeats; medians are reported."),
+    warmup: int = typer.Option(DEFAULT_WARMUP, "--warmup", min=32,
+                               help="Warm-up steps (no updates) before the measured steps."),
+    track: str = typer.Option(DEFAULT_TRACK, "--track", metavar="TRACK", help="Track driven."),
+    as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
+) -> None:
+    """End-to-end training steps/s on real TORCS: env + one update per step.
+
+    Paper networks (actor 300-400, critic 300-600), batch 32, one torch thread
+    per run; 1 run, then --runs runs in parallel (separate processes). Medians
+    over --repeats. Numbers on a shared machine are noisy: compare only with
+    a baseline measured in the same call.
+    """
+    from torcs_lab.training.bench import run_bench
+
+    check_track(track)
+    res = run_bench(steps, runs, repeats, warmup, track,
+                    progress=None if as_json else lambda m: typer.echo(m, err=True))
+    if as_json:
+        typer.echo(json.dumps(res))
+        return
+    s = res["settings"]
+    typer.echo(_machine_line(res["machine"]))
+    typer.echo(f"settings: {s['steps']} measured steps after {s['warmup']} warm-up steps, "
+               f"track {s['track']}, batch 32, actor 300-400, critic 300-600, 1 update/step, "
+               f"1 thread per run, {s['repeats']} repeats")
+    typer.echo(f"learner alone:  median {res['learner_only_steps_per_s']:8.1f} steps/s   "
+               "samples " + ", ".join(f"{x:.1f}" for x in res["learner_samples"])
+               + "   (act + observe + update, no simulator: the baseline)")
+    typer.echo(f"1 run:          median {res['steps_per_s']:8.1f} steps/s   samples "
+               + ", ".join(f"{x:.1f}" for x in res["single_samples"]))
+    typer.echo(f"ratio 1 run / learner alone: "
+               f"{res['steps_per_s'] / res['learner_only_steps_per_s']:.2f}x "
+               f"(simulator + trainer cost {res['loop_overhead_ms_per_step']:.2f} ms/step)")
+    if res["parallel_steps_per_s"] is not None:
+        typer.echo(f"{s['runs']} runs at once: median {res['parallel_steps_per_s']:8.1f} "
+                   "steps/s   samples " + ", ".join(f"{x:.1f}" for x in res["parallel_samples"]))
+        typer.echo(f"ratio parallel/single: {res['parallel_ratio']:.2f}x "
+                   f"(ideal {s['runs']}.00x)")
+
+
+@bench_app.command("db")
+def bench_db(
+    runs: int = typer.Option(None, "--runs", min=1,
+                             help="Runs in the synthetic database (default: the benchmark's)."),
+    episodes: int = typer.Option(None, "--episodes", min=1,
+                                 help="Episodes in the large database (default: the "
+                                 "benchmark's)."),
+    small_episodes: int = typer.Option(None, "--small-episodes", min=1,
+                                       help="Episodes in the small database measured in the "
+                                       "same call (the baseline)."),
+    repeats: int = typer.Option(3, "--repeats", min=1, help="Repeats; medians are reported."),
+    postgres: str = typer.Option(None, "--postgres", metavar="URL",
+                                 help="Also measure this (empty) PostgreSQL database."),
+    as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
+) -> None:
+    """How the reading commands (--help, runs, show, compare, report, export) scale with
+    the size of the results database: wall time and peak memory, large vs small."""
+    from torcs_lab.db.bench import run_db_bench
+
+    given = {"runs": runs, "episodes": episodes, "small_episodes": small_episodes}
+    with err.status("building the databases and timing the commands"):
+        res = run_db_bench(**{k: v for k, v in given.items() if v is not None},
+                           repeats=repeats, postgres_url=postgres)
+    if as_json:
+        typer.echo(json.dumps(res))
+        return
+    typer.echo(_machine_line(res["machine"]))
+    targets = [k for k in ("sqlite_small", "sqlite", "postgresql") if k in res]
+    for name in targets:
+        t = res[name]
+        typer.echo(f"{name}: {t['runs']} runs, {t['episodes']:,} episodes, built in "
+                   f"{t['build_s']} s")
+        for cmd, m in t["commands"].items():
+            typer.echo(f"  {cmd:16} median {m['median_s']:6.2f} s  "
+                       f"peak {m['peak_rss_mb']:6.0f} MiB")
+    typer.echo("growth large/small: " + ", ".join(
+        f"{k} {v:.2f}x" for k, v in res["growth_vs_small"].items()))
 
 
 def register(app: typer.Typer) -> None:
-    from torcs_lab.agent import bench as agent_bench
-    from torcs_lab.torcs import bench as env_bench
-    from torcs_lab.training import bench as train_bench
-
-    env_bench.register(bench_app)  # bench env
-    agent_bench.register(bench_app)  # bench update, bench learn
-    train_bench.register(bench_app)  # bench train
     app.add_typer(bench_app, name="bench")

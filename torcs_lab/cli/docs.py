@@ -1,53 +1,72 @@
 """Render the CLI reference (docs/cli.md) from the Typer app itself, so it cannot drift.
 
 ``python -m torcs_lab.cli.docs > docs/cli.md`` writes it; a test checks that the
-committed file matches.
+committed file matches, and that each command's section lists exactly the options and
+arguments its ``--help`` shows (the same help records, so also the same metavars, choices
+and defaults).
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from typing import Any
+
 import typer.main
 
 
-def _param_line(p) -> str:  # a click-style Parameter (typer vendors click; duck-typed here)
-    if getattr(p, "param_type_name", "") == "argument":
-        req = "" if p.required else " (optional)"
-        name = (p.metavar or p.name).upper()
-        return f"- `{name}`{req}: {getattr(p, 'help', None) or ''}".rstrip(": ")
-    names = ", ".join(f"`{o}`" for o in p.opts + p.secondary_opts)
-    help_text = (p.help or "").strip()
-    default = ""
-    value = p.default
-    if (p.show_default is not False and isinstance(value, str | int | float)
-            and not isinstance(value, bool) and value != "" and not p.is_flag):
-        default = f" [default: {value}]"
-    return f"- {names}: {help_text}{default}".rstrip()
+def root_command() -> Any:
+    from torcs_lab.cli import app
+
+    return typer.main.get_command(app)
 
 
-def _render(cmd, path: list[str], out: list[str]) -> None:
-    title = " ".join(path)
-    out.append(f"{'#' * min(len(path) + 1, 4)} `{title}`\n")
+def walk(cmd: Any, path: list[str] | None = None) -> Iterator[tuple[list[str], Any]]:
+    """Every visible command and group below ``cmd`` (itself first), subcommands sorted."""
+    path = path or ["torcs-lab"]
+    yield path, cmd
+    for name in sorted(getattr(cmd, "commands", {})):
+        sub = cmd.commands[name]
+        if not sub.hidden:
+            yield from walk(sub, [*path, name])
+
+
+def help_context(cmd: Any, path: list[str]) -> Any:
+    """A click context for ``cmd`` whose help is never wrapped (one line per option)."""
+    return cmd.make_context(" ".join(path), [], resilient_parsing=True,
+                            max_content_width=10_000, terminal_width=10_000)
+
+
+def help_records(cmd: Any, ctx: Any) -> list[tuple[str, str]]:
+    """(names with metavar, help with default/range/required) of each visible parameter,
+    as ``--help`` prints them; ``--help`` itself left out."""
+    out = []
+    for p in cmd.get_params(ctx):
+        if p.name == "help":
+            continue
+        rec = p.get_help_record(ctx)
+        if rec is not None:
+            out.append(rec)
+    return out
+
+
+def render_command(cmd: Any, path: list[str]) -> str:
+    ctx = help_context(cmd, path)
+    out = [f"{'#' * min(len(path) + 1, 4)} `{' '.join(path)}`", ""]
     if cmd.help:
-        out.append(cmd.help.strip() + "\n")
-    params = [p for p in cmd.params if not getattr(p, "hidden", False) and p.name != "help"]
-    if params:
-        out.extend(_param_line(p) for p in params)
+        out += [cmd.help.strip(), ""]
+    records = help_records(cmd, ctx)
+    for names, text in records:
+        out.append(f"- `{names}`" + (f": {' '.join(text.split())}" if text else ""))
+    if records:
         out.append("")
-    if hasattr(cmd, "commands"):
-        for name in sorted(cmd.commands):
-            sub = cmd.commands[name]
-            if not getattr(sub, "hidden", False):
-                _render(sub, [*path, name], out)
+    return "\n".join(out)
 
 
 def render_cli_markdown() -> str:
-    from torcs_lab.cli import app
-
-    root = typer.main.get_command(app)
     out = ["# torcs-lab command reference", "",
            "Generated from the CLI by `python -m torcs_lab.cli.docs` (`make docs`); "
            "a test keeps it in step with `--help`.", ""]
-    _render(root, ["torcs-lab"], out)
+    out += [render_command(cmd, path) for path, cmd in walk(root_command())]
     return "\n".join(out).rstrip() + "\n"
 
 

@@ -6,39 +6,31 @@ import math
 import signal
 import threading
 import time
+from typing import Literal
 
 import typer
-from rich.table import Table
 
-from torcs_lab.cli.console import make_console
+from torcs_lab.cli.options import check_control_hz, check_track, console, err, fail, new_app
 
-console = make_console()
-err = make_console(stderr=True)
+TrackCategory = Literal["road", "oval", "dirt"]  # TORCS's track folders
 
-torcs_app = typer.Typer(help="The TORCS simulator: run it as an SCR server.", no_args_is_help=True)
-
-
-def _fail(msg: str, code: int = 2) -> typer.Exit:
-    err.print(f"[red]error:[/red] {msg}", highlight=False)
-    return typer.Exit(code)
+torcs_app = new_app("The TORCS simulator: run it as an SCR server.")
 
 
 def tracks_cmd(
-    category: str | None = typer.Option(
-        None, "--category", help="Only this category: road, oval or dirt."
-    ),
+    category: TrackCategory | None = typer.Option(None, "--category", help="Only this category."),
 ) -> None:
     """List the tracks installed with TORCS: name, category, length and width."""
+    from rich.table import Table
+
     from torcs_lab.torcs import tracks
 
     found = tracks.installed_tracks()
     if category is not None:
-        cats = sorted({t.category for t in found})
-        if category not in cats:
-            raise _fail(f"--category {category!r}: installed categories are {', '.join(cats)}")
         found = [t for t in found if t.category == category]
     if not found:
-        raise _fail(f"no tracks under {tracks.data_dir()}/tracks; run `make setup`", 1)
+        where = f"{tracks.data_dir()}/tracks" + (f"/{category}" if category else "")
+        raise fail(f"no tracks under {where}; run `make setup`", 1)
     table = Table(title=f"TORCS tracks ({tracks.data_dir()})")
     table.add_column("name")
     table.add_column("category")
@@ -55,21 +47,26 @@ def tracks_cmd(
 
 
 def serve_cmd(
-    track: str = typer.Option("g-track-1", "--track", help="Track name (see `torcs-lab tracks`)."),
-    port: int = typer.Option(3001, "--port", help="UDP port on 127.0.0.1 to listen on."),
+    track: str = typer.Option(
+        "g-track-1", "--track", metavar="TRACK", help="Track name (see `torcs-lab tracks`)."
+    ),
+    port: int = typer.Option(
+        3001, "--port", min=1, max=65535, help="UDP port on 127.0.0.1 to listen on."
+    ),
     control_hz: float = typer.Option(
         50.0, "--control-hz", help="Control rate; must divide 50 (50, 25, 10, 5, ...)."
     ),
-    car: str = typer.Option("car1-trb1", "--car", help="TORCS car."),
+    car: str = typer.Option("car1-trb1", "--car", metavar="CAR", help="TORCS car."),
     timeout: float = typer.Option(
         0.0,
         "--timeout",
+        min=0.0,
         help="Seconds the robot waits for each action before it ends the race "
         "(sends ***timeout***); 0 waits forever.",
     ),
-    laps: int = typer.Option(1000, "--laps", help="Race length in laps."),
+    laps: int = typer.Option(1000, "--laps", min=1, help="Race length in laps."),
     races: int = typer.Option(
-        0, "--races", help="Stop after this many races; 0 serves until Ctrl-C."
+        0, "--races", min=0, help="Stop after this many races; 0 serves until Ctrl-C."
     ),
 ) -> None:
     """Run TORCS headless with the lockstep SCR robot, waiting for any SCR client.
@@ -78,25 +75,16 @@ def serve_cmd(
     control step per action received. When a race ends (race end, or the client
     sends meta=1) a new one starts on the same port.
     """
-    from torcs_lab.torcs import launcher, tracks
+    from torcs_lab.torcs import launcher
     from torcs_lab.torcs.errors import TorcsNotInstalled
 
-    try:
-        tracks.find_track(track)
-    except tracks.UnknownTrackError as e:
-        raise _fail(f"--track: {e}") from None
-    if not 0 < port < 65536:
-        raise _fail(f"--port {port}: must be in 1..65535")
-    k = 50.0 / control_hz if control_hz > 0 else math.inf
-    if not math.isfinite(k) or abs(k - round(k)) > 1e-9 or control_hz > 50:
-        raise _fail(f"--control-hz {control_hz:g}: must divide 50 (50, 25, 10, 5, ...)")
-    if timeout < 0 or laps < 1 or races < 0:
-        raise _fail("--timeout must be >= 0, --laps >= 1, --races >= 0")
+    check_track(track)
+    repeat = check_control_hz(control_hz)
     spec = launcher.RaceSpec(
         track=track,
         car=car,
         port=port,
-        repeat=int(round(k)),
+        repeat=repeat,
         timeout_ms=int(timeout * 1000),
         connect_ms=0,
         laps=laps,
@@ -104,7 +92,7 @@ def serve_cmd(
     try:
         proc = launcher.TorcsProcess()
     except TorcsNotInstalled as e:
-        raise _fail(str(e), 1) from None
+        raise fail(str(e), 1) from None
     stop = {"now": False}
 
     def _on_signal(signum: int, frame: object) -> None:
@@ -118,7 +106,7 @@ def serve_cmd(
             try:
                 proc.start(spec)
             except ValueError as e:
-                raise _fail(str(e)) from None
+                raise fail(str(e)) from None
             console.print(
                 f"SCR server listening on 127.0.0.1:{port} (track {track}, car {car}, "
                 f"{control_hz:g} Hz = {spec.repeat} tick(s) per action); waiting for "
@@ -134,7 +122,7 @@ def serve_cmd(
             if rc not in (0, None):
                 tail = proc.log_tail()
                 if "cannot bind" in tail:
-                    raise _fail(f"port {port} is in use: {tail.splitlines()[-1]}", 1)
+                    raise fail(f"port {port} is in use: {tail.splitlines()[-1]}", 1)
                 console.print(
                     f"race ended (torcs-bin exit status {rc}): "
                     f"{tail.splitlines()[-1] if tail else ''}",
@@ -155,13 +143,20 @@ def doctor_cmd(
         False, "--no-smoke", help="Skip the short real TorcsEnv episode."
     ),
 ) -> None:
-    """Check TORCS, its headers, the robot build and ABI, the overlay and the Python deps.
+    """Check TORCS, its headers, the robot build and ABI, the overlay, the Python deps and
+    the native DDPG update.
 
     Prints the fix for each missing piece; exits 1 when a required one is missing.
     """
-    from torcs_lab.torcs.doctor import run_checks
+    from rich.table import Table
+
+    from torcs_lab.agent import native
+    from torcs_lab.torcs.doctor import Check, run_checks
 
     checks = run_checks(smoke=not no_smoke)
+    ok, detail = native.status()  # optional: without it the agent runs its Python update
+    checks.append(Check("native DDPG update", ok, detail, "" if ok else "make native",
+                        required=False))
     table = Table(title="torcs-lab doctor")
     table.add_column("check")
     table.add_column("status")

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from typing import Annotated, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import (
     AfterValidator,
@@ -33,9 +33,33 @@ from torcs_lab.common.sensors import (
     select_sensors,
 )
 
+SMOOTHING_EPISODES = 20
+"""The smoothed return of a run is the mean return of its last this many episodes: in the
+progress bar, ``runs``, ``show``, ``compare``, the figures' rolling mean and the choice of
+the ``best`` checkpoint."""
+
 
 class _Strict(BaseModel):
+    """Frozen, unknown keys rejected.
+
+    ``_added_fields``: knobs added after runs were first recorded. Each defaults to the
+    behaviour before it existed, and the config hash leaves it out while it has its
+    default, so the runs already in a database keep their identity.
+    """
+
     model_config = ConfigDict(extra="forbid", frozen=True)
+    _added_fields: ClassVar[frozenset[str]] = frozenset()
+
+    def identity(self) -> dict[str, Any]:
+        """The JSON form that the config hash is taken of (see ``_added_fields``)."""
+        out: dict[str, Any] = {}
+        for name, info in type(self).model_fields.items():
+            value = getattr(self, name)
+            if name in self._added_fields and value == info.get_default(call_default_factory=True):
+                continue
+            out[name] = value.identity() if isinstance(value, _Strict) else \
+                self.model_dump(mode="json", include={name})[name]
+        return out
 
 
 # --------------------------------------------------------------------------- schedules
@@ -173,12 +197,22 @@ class Reward(_Strict):
 
     Each weight is a number or a schedule over episodes. ``units``: the unit of
     ``Vx`` in the formula (``kmh`` as the SCR protocol reports it, or ``ms``).
+
+    Beyond the paper (off by default; see ``torcs_lab.training.reward``): ``progress``
+    rewards the speed along the track (metres of ``distRaced`` gained per second, in
+    ``units``), which does not care where across the road the car is; ``offroad``
+    penalises ``|Vx|`` while ``|trackPos| > 1``; ``scale`` multiplies the whole reward.
     """
 
     speed: Scheduled = 1.0
     lateral: Scheduled = 1.0
     center: Scheduled = 1.0
     units: Literal["kmh", "ms"] = "kmh"
+    progress: Scheduled = 0.0
+    offroad: Scheduled = 0.0
+    scale: Annotated[float, Field(gt=0)] = 1.0
+
+    _added_fields = frozenset({"progress", "offroad", "scale"})
 
 
 def _per_dim_list(v: object) -> object:
@@ -278,6 +312,18 @@ class RunConfig(_Strict):
     """Checkpoint every N episodes (and always at the end of the run)."""
     eval_laps: Annotated[int, Field(gt=0)] = 1
     device: Literal["cpu", "cuda", "auto"] = "cpu"
+    eval_every: Annotated[int, Field(gt=0)] | None = None
+    """Every this many training steps (at the end of the episode that crosses the mark) the
+    deterministic policy drives each of ``eval_tracks`` for ``eval_laps`` laps; the drives
+    are stored as evaluations with their step. ``None``: only ``torcs-lab evaluate``."""
+    eval_train_tracks: bool = False
+    """The periodic evaluation also drives the training tracks."""
+
+    schedule_scale: Annotated[float, Field(gt=0)] = 1.0
+    """How much the episode schedules were compressed when ``--steps`` changed the budget
+    the experiment was written for (see ``scaled_to``); 1.0 when it did not."""
+
+    _added_fields = frozenset({"eval_every", "eval_train_tracks", "schedule_scale"})
 
     @field_validator("tracks")
     @classmethod
@@ -297,8 +343,53 @@ class RunConfig(_Strict):
         """Robot ticks (0.02 s each) per control step."""
         return action_repeat(self.control_hz)
 
+    def scaled_to(self, steps: int) -> RunConfig:
+        """This config at a budget of ``steps`` control steps, its schedules rescaled.
+
+        The experiments' schedules are written for their budget (the paper's: 5M steps);
+        at 3 % of it, unscaled, they barely move. The rule compresses the episode axis of
+        every schedule by ``f = steps / self.steps``, which keeps each schedule's start
+        and end point at the end of the budget (exactly so when every episode runs to its
+        limit):
+
+        - a growing episode keeps its ``start`` and ``cap`` and grows by
+          ``increment / f`` per episode;
+        - a linear schedule over ``episodes`` episodes runs over ``episodes * f``;
+        - a stepwise schedule's episode marks are multiplied by ``f`` (rounded, and kept
+          strictly increasing by moving a mark that lands on its predecessor one episode on).
+
+        ``eval_every`` is scaled by ``f`` too, so a run has as many evaluation points at any
+        budget. Constant episode lengths, the exploration noise (its decay is in steps and the
+        agent's own), the replay buffer and warm-up are left as they are. ``f`` is stored
+        as ``schedule_scale`` (multiplied into an earlier one).
+        """
+        if steps == self.steps:
+            return self
+        f = steps / self.steps
+        data = self.model_dump(mode="json")
+        data["steps"] = steps
+        data["schedule_scale"] = self.schedule_scale * f
+        if self.eval_every is not None:
+            data["eval_every"] = max(1, int(round(self.eval_every * f)))
+        ep = data["episode"]
+        if ep["kind"] == "growing":
+            ep["increment"] = int(round(ep["increment"] / f))
+        reward = data["reward"]
+        for key, value in reward.items():
+            if isinstance(value, dict) and value.get("kind") == "linear":
+                value["episodes"] = max(1, int(round(value["episodes"] * f)))
+            elif isinstance(value, dict) and value.get("kind") == "stepwise":
+                marks: list[list[float]] = []
+                for episode, v in value["steps"]:
+                    e = int(round(episode * f))
+                    marks.append([max(e, int(marks[-1][0]) + 1) if marks else e, v])
+                value["steps"] = marks
+            reward[key] = value
+        return RunConfig.model_validate(data)
+
     def to_json(self) -> str:
-        return json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+        """Sorted-key JSON of the config's identity (what the hash is taken of)."""
+        return json.dumps(self.identity(), sort_keys=True, separators=(",", ":"))
 
     def config_hash(self) -> str:
         """Stable hash of the resolved config (sha256 of sorted-key JSON, 16 hex digits)."""

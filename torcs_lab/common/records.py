@@ -49,6 +49,9 @@ class EvaluationRecord:
     lap_times_s: list[float]
     offroad_count: int
     damage: float
+    step: int | None = None
+    """The run's training step when the drive was made (periodic evaluation during
+    training, ``eval_every``); None for ``torcs-lab evaluate`` of a saved checkpoint."""
 
     @property
     def best_lap_s(self) -> float | None:
@@ -69,8 +72,12 @@ class RunContext(Protocol):
     def resumed(self, next_episode: int, global_step: int) -> None:
         """Call once after loading a checkpoint (``resume``): the index of the next episode
         and the step counter stored in it. The runner deletes stored episodes with
-        ``index >= next_episode`` so the database matches the checkpoint. (Recording an
-        episode also replaces stored ones with the same or a higher index.)"""
+        ``index >= next_episode`` and periodic evaluations made after ``global_step``, so
+        the database matches the checkpoint. (Recording an episode also replaces stored
+        ones with the same or a higher index.)"""
+
+    def record_evaluations(self, evaluations: list[EvaluationRecord]) -> None:
+        """Commit the drives of one periodic evaluation (all with the same ``step``)."""
 
     def heartbeat(self) -> None:
         """Tell the database this worker is alive (cheap; rate-limited by the runner)."""

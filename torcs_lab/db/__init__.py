@@ -5,24 +5,15 @@ the schema is migrated to head on every open.
 """
 
 from torcs_lab.db.api import (
-    BaselineInfo,
     RunInfo,
     RunNotFoundError,
-    baselines,
-    best_baseline_lap,
-    delete_episodes_from,
-    episode_count,
-    episodes_frame,
-    evaluations_frame,
     get_run,
     list_runs,
     parse_run_ref,
-    record_baseline,
-    record_episode,
-    record_evaluation,
     run_checkpoint_dir,
     run_config,
     run_name,
+    session_for,
 )
 from torcs_lab.db.engine import (
     make_engine,
@@ -32,14 +23,36 @@ from torcs_lab.db.engine import (
     sqlite_path,
     upgrade,
 )
+from torcs_lab.db.episodes import (
+    EPISODE_COLUMNS,
+    best_laps,
+    delete_episodes_from,
+    episode_count,
+    episodes_frame,
+    record_episode,
+    refresh_run_stats,
+    returns_downsampled,
+)
+from torcs_lab.db.results import (
+    BaselineInfo,
+    baselines,
+    best_baseline_lap,
+    delete_evaluations_after,
+    evaluations_frame,
+    record_baseline,
+    record_evaluation,
+)
 
 __all__ = [
+    "EPISODE_COLUMNS",
     "BaselineInfo",
     "RunInfo",
     "RunNotFoundError",
     "baselines",
     "best_baseline_lap",
+    "best_laps",
     "delete_episodes_from",
+    "delete_evaluations_after",
     "episode_count",
     "episodes_frame",
     "evaluations_frame",
@@ -51,10 +64,13 @@ __all__ = [
     "record_baseline",
     "record_episode",
     "record_evaluation",
+    "refresh_run_stats",
     "resolve_db_url",
+    "returns_downsampled",
     "run_checkpoint_dir",
     "run_config",
     "run_name",
+    "session_for",
     "session_scope",
     "sqlite_path",
     "upgrade",

@@ -8,6 +8,7 @@ Timestamps are naive UTC (``utcnow()``).
 
 from __future__ import annotations
 
+import uuid
 from datetime import UTC, datetime
 from typing import Any
 
@@ -19,6 +20,7 @@ from sqlalchemy import (
     ForeignKey,
     Index,
     Integer,
+    LargeBinary,
     String,
     Text,
     UniqueConstraint,
@@ -26,6 +28,11 @@ from sqlalchemy import (
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
 RUN_STATUSES = ("queued", "running", "done", "failed", "cancelled")
+
+
+def new_run_uid() -> str:
+    """A fresh ``runs.uid``: 32 random hex digits."""
+    return uuid.uuid4().hex
 
 
 def utcnow() -> datetime:
@@ -53,6 +60,7 @@ class Run(Base):
     __table_args__ = (
         Index("ix_runs_status", "status"),
         Index("ix_runs_key", "experiment_id", "variant", "seed", "config_hash"),
+        Index("ux_runs_uid", "uid", unique=True),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
@@ -79,6 +87,17 @@ class Run(Base):
     resume: Mapped[bool] = mapped_column(Boolean, default=False)
     cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
     steps_done: Mapped[int] = mapped_column(Integer, default=0)
+    # Episode statistics, kept current by db.api.record_episode (migration 0003), so that
+    # listing runs reads no episodes. smoothed_return: mean of the last SMOOTHING_EPISODES.
+    n_episodes: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    episode_steps: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    episode_wall_s: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
+    last_return: Mapped[float | None] = mapped_column(Float, nullable=True)
+    best_return: Mapped[float | None] = mapped_column(Float, nullable=True)
+    smoothed_return: Mapped[float | None] = mapped_column(Float, nullable=True)
+    # A random id unique to the run (migration 0004): the key of its checkpoint folder
+    # (runs/run<ID>-<UID12>), recorded in every checkpoint; see experiments.queue.
+    uid: Mapped[str | None] = mapped_column(String(32), default=new_run_uid, nullable=True)
 
     experiment: Mapped[Experiment] = relationship(back_populates="runs")
 
@@ -123,6 +142,8 @@ class Evaluation(Base):
     offroad_count: Mapped[int] = mapped_column(Integer)
     damage: Mapped[float] = mapped_column(Float)
     created: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    # the training step of a periodic evaluation (eval_every); NULL for `evaluate` (0003)
+    step: Mapped[int | None] = mapped_column(Integer, nullable=True)
 
 
 class Baseline(Base):
@@ -138,4 +159,31 @@ class Baseline(Base):
     laps: Mapped[int] = mapped_column(Integer)
     best_lap_s: Mapped[float | None] = mapped_column(Float, nullable=True)
     lap_times_s: Mapped[list[float]] = mapped_column(JSON)
+    created: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+
+
+class Telemetry(Base):
+    """One drive's per-step samples as a Parquet file (added in revision 0005); see
+    ``torcs_lab.db.telemetry``."""
+
+    __tablename__ = "telemetry"
+    __table_args__ = (
+        Index("ix_telemetry_track", "track", "driver"),
+        Index("ix_telemetry_evaluation", "evaluation_id"),
+        Index("ix_telemetry_baseline", "baseline_id"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    evaluation_id: Mapped[int | None] = mapped_column(
+        ForeignKey("evaluations.id", ondelete="CASCADE"), nullable=True)
+    baseline_id: Mapped[int | None] = mapped_column(
+        ForeignKey("baselines.id", ondelete="CASCADE"), nullable=True)
+    driver: Mapped[str] = mapped_column(String(200))
+    track: Mapped[str] = mapped_column(String(100))
+    car: Mapped[str] = mapped_column(String(100))
+    samples: Mapped[int] = mapped_column(Integer)
+    laps: Mapped[int] = mapped_column(Integer)
+    hz: Mapped[float] = mapped_column(Float)
+    format: Mapped[str] = mapped_column(String(20))
+    data: Mapped[bytes] = mapped_column(LargeBinary)
     created: Mapped[datetime] = mapped_column(DateTime, default=utcnow)

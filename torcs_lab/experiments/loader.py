@@ -18,7 +18,8 @@ File layout::
 A run's config is ``defaults <- experiment <- variant`` merged table by table (a
 table whose ``kind`` changes replaces the old one instead of merging into it), then
 ``seed`` set, then validated as a ``RunConfig``. Every error names the file, the
-line where it can be found, the experiment, the variant, the key and what is allowed.
+line where it can be found, the experiment, the variant, the key and what is allowed
+(``torcs_lab.experiments.problems`` words them and finds the lines).
 """
 
 from __future__ import annotations
@@ -26,14 +27,22 @@ from __future__ import annotations
 import copy
 import re
 import tomllib
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ValidationError
+from pydantic import ValidationError
 
 from torcs_lab.common.config import RunConfig
+from torcs_lab.common.records import ExperimentOutline
+from torcs_lab.experiments.problems import (
+    ConfigError,
+    ConfigProblem,
+    TomlLines,
+    error_message,
+    friendly_error,
+    has_path,
+)
 
 DEFAULT_EXPERIMENTS_FILE = Path("experiments.toml")
 
@@ -41,45 +50,6 @@ DEFAULTS_META = {"seeds"}
 EXPERIMENT_META = {"description", "figure", "seeds", "variants"}
 VARIANT_META = {"label", "description", "seeds"}
 DEFAULT_VARIANT = "default"
-_UNION_TAGS = {"float", "int", "LinearSchedule", "StepwiseSchedule"}
-_SCHEDULE_HELP = (
-    'a number, or a schedule table: {kind = "linear", start = S, end = E, episodes = N} '
-    'or {kind = "stepwise", steps = [[0, v0], [episode, v1], ...]}'
-)
-
-
-# --------------------------------------------------------------------------- errors
-
-
-@dataclass(frozen=True)
-class ConfigProblem:
-    """One thing wrong in an experiments file."""
-
-    path: Path
-    message: str
-    line: int | None = None
-    experiment: str | None = None
-    variant: str | None = None
-    key: str | None = None
-
-    def __str__(self) -> str:
-        where = f"{self.path}:{self.line}" if self.line else f"{self.path}"
-        ctx = []
-        if self.experiment:
-            ctx.append(f"experiment {self.experiment!r}")
-        if self.variant:
-            ctx.append(f"variant {self.variant!r}")
-        if self.key:
-            ctx.append(f"key {self.key!r}")
-        return f"{where}: {', '.join(ctx) + ': ' if ctx else ''}{self.message}"
-
-
-class ConfigError(ValueError):
-    """An invalid experiments file; ``problems`` lists everything wrong, each with a line."""
-
-    def __init__(self, problems: list[ConfigProblem]):
-        self.problems = problems
-        super().__init__("\n".join(str(p) for p in problems))
 
 
 # --------------------------------------------------------------------------- model
@@ -138,10 +108,23 @@ class Experiment:
                 cfg = var.configs.get(seed) or _with_seed(var.configs[var.seeds[0]], seed)
                 note = None
                 if steps is not None and steps != cfg.steps:
-                    note = f"steps {cfg.steps} -> {steps} (--steps)"
-                    cfg = RunConfig.model_validate({**cfg.model_dump(), "steps": steps})
+                    scaled = cfg.scaled_to(steps)
+                    note = (f"steps {cfg.steps} -> {steps} (--steps); episode schedules "
+                            f"x{scaled.schedule_scale / cfg.schedule_scale:.4g}")
+                    cfg = scaled
                 out.append(PlannedRun(self.name, vname, seed, cfg, note))
         return out
+
+    def outline(self) -> ExperimentOutline:
+        """What the results side needs of this experiment: its figure, the label of each
+        variant and the (variant, seed) of every run it should have."""
+        return ExperimentOutline(
+            name=self.name,
+            description=self.description,
+            figure=self.figure,
+            labels={v.name: v.label for v in self.variants.values()},
+            expected_runs=[(r.variant, r.seed) for r in self.runs()],
+        )
 
 
 def _with_seed(cfg: RunConfig, seed: int) -> RunConfig:
@@ -162,6 +145,10 @@ class ExperimentsFile:
                 f"{self.path}: no experiment {name!r}; experiments: "
                 f"{', '.join(self.experiments) or '(none)'}"
             ) from None
+
+    def outlines(self) -> dict[str, ExperimentOutline]:
+        """Every experiment's ``outline()``, by name."""
+        return {name: e.outline() for name, e in self.experiments.items()}
 
     def by_figure(self, figure: int) -> Experiment:
         for e in self.experiments.values():
@@ -191,150 +178,7 @@ def deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-# --------------------------------------------------------------------------- line lookup
-
-# A table header holds only key characters (no commas), which tells it apart from the
-# rows of a multi-line array such as `[5, 0.5]`.
-_HEADER = re.compile(r"^\s*\[\[?\s*([A-Za-z0-9_\-.\"' ]+?)\s*\]\]?\s*(#.*)?$")
-_KEYLINE = re.compile(r"^\s*([A-Za-z0-9_\-.\"' ]+?)\s*=")
-
-
-def _split_key(s: str) -> tuple[str, ...]:
-    parts = re.findall(r'"[^"]*"|\'[^\']*\'|[^.]+', s)
-    return tuple(p.strip().strip("\"'") for p in parts if p.strip())
-
-
-class _Lines:
-    """Which table each line of a TOML file belongs to, to point errors at lines."""
-
-    def __init__(self, text: str):
-        self.entries: list[tuple[int, tuple[str, ...], tuple[str, ...] | None, str]] = []
-        self.headers: dict[tuple[str, ...], int] = {}
-        table: tuple[str, ...] = ()
-        for no, line in enumerate(text.splitlines(), start=1):
-            h = _HEADER.match(line)
-            if h and not _KEYLINE.match(line):
-                table = _split_key(h.group(1))
-                self.headers.setdefault(table, no)
-                continue
-            k = _KEYLINE.match(line)
-            self.entries.append((no, table, _split_key(k.group(1)) if k else None, line))
-
-    def find(self, table: tuple[str, ...], key: tuple[str, ...]) -> int | None:
-        """Line of ``key`` (a path below ``table``), or of the closest thing found."""
-        partial = None
-        for no, tbl, k, _line in self.entries:
-            if tbl[: len(table)] != table or k is None:
-                continue
-            full = tbl[len(table) :] + k
-            if full == key:
-                return no
-            if key[: len(full)] == full and partial is None:
-                partial = no  # an inline table holding the key
-        if partial is not None:
-            return partial
-        for depth in range(len(key), -1, -1):
-            if table + key[:depth] in self.headers:
-                return self.headers[table + key[:depth]]
-        return None
-
-
 # --------------------------------------------------------------------------- loading
-
-
-def _has_path(d: dict[str, Any], path: tuple[str, ...]) -> bool:
-    cur: Any = d
-    for p in path:
-        if not isinstance(cur, dict) or p not in cur:
-            return False
-        cur = cur[p]
-    return True
-
-
-def _get_path(d: dict[str, Any], path: tuple[str, ...]) -> Any:
-    cur: Any = d
-    for p in path:
-        cur = cur[p]
-    return cur
-
-
-def _model_at(path: tuple[str, ...]) -> type[BaseModel] | None:
-    """The pydantic model of the table at ``path`` below RunConfig (None if not a table)."""
-    model: type[BaseModel] = RunConfig
-    for p in path:
-        f = model.model_fields.get(p)
-        if f is None:
-            return None
-        ann = f.annotation
-        cand = [
-            a
-            for a in (typing.get_args(ann) or (ann,))
-            if isinstance(a, type) and issubclass(a, BaseModel)
-        ]
-        if len(cand) != 1:
-            return None
-        model = cand[0]
-    return model
-
-
-def _allowed_keys(path: tuple[str, ...], meta: set[str]) -> list[str]:
-    model = _model_at(path)
-    keys = set(model.model_fields) if model else set()
-    if not path:
-        keys = (keys - {"seed"}) | meta  # one run per seed: the file says seeds = [..]
-    return sorted(keys)
-
-
-def _friendly(
-    err: dict[str, Any], merged: dict[str, Any], meta: set[str]
-) -> tuple[tuple[str, ...], str] | None:
-    """(key path, message) for one pydantic error, or None to drop it (union noise)."""
-    loc = tuple(str(x) for x in err["loc"])
-    tag_at = next((i for i, x in enumerate(loc) if x in _UNION_TAGS), None)
-    if tag_at is not None:
-        field_path = loc[:tag_at]
-        value = _get_path(merged, field_path) if _has_path(merged, field_path) else None
-        tag = loc[tag_at]
-        kind = value.get("kind") if isinstance(value, dict) else None
-        wanted = {"linear": "LinearSchedule", "stepwise": "StepwiseSchedule"}.get(str(kind))
-        if wanted is None:
-            # No usable kind: one message for the whole union, emitted for its first member.
-            if tag_at + 1 == len(loc) and tag in ("float", "int"):
-                got = f" (got {value!r})"
-                if isinstance(value, dict):
-                    got = (
-                        f" (got a table with kind = {kind!r}; kind must be 'linear' or 'stepwise')"
-                    )
-                return field_path, f"must be {_SCHEDULE_HELP}{got}"
-            return None
-        if tag != wanted:
-            return None
-        loc = field_path + loc[tag_at + 1 :]
-        sub = _schedule_message(err, loc)
-        return loc, sub
-    return loc, _message(err, loc, meta)
-
-
-def _schedule_message(err: dict[str, Any], loc: tuple[str, ...]) -> str:
-    if err["type"] == "extra_forbidden":
-        return (
-            "unknown key; a linear schedule has kind, start, end, episodes; a stepwise "
-            "schedule has kind, steps"
-        )
-    return str(err["msg"]).removeprefix("Value error, ")
-
-
-def _message(err: dict[str, Any], loc: tuple[str, ...], meta: set[str]) -> str:
-    t = err["type"]
-    if t == "extra_forbidden":
-        section = ".".join(loc[:-1])
-        allowed = _allowed_keys(loc[:-1], meta)
-        where = f"in [{section}]" if section else "in this table"
-        return f"unknown key; allowed {where}: {', '.join(allowed)}"
-    msg = str(err["msg"]).removeprefix("Value error, ")
-    if t not in ("missing",) and "input" in err and not isinstance(err["input"], dict):
-        msg += f" (got {err['input']!r})"
-    return msg
 
 
 def _parse_seeds(value: Any) -> tuple[int, ...] | str:
@@ -373,7 +217,7 @@ def load_experiments(
         raise ConfigError(
             [ConfigProblem(path, f"not valid TOML: {e}", line=int(m.group(1)) if m else None)]
         ) from e
-    lines = _Lines(text)
+    lines = TomlLines(text)
     problems: list[ConfigProblem] = []
 
     def problem(
@@ -480,10 +324,10 @@ def load_experiments(
 
             def table_of(key: tuple[str, ...], layers=layers) -> tuple[str, ...]:
                 for d, t in layers:
-                    if _has_path(d, key):
+                    if has_path(d, key):
                         return t
                 for d, t in layers:  # a section-level error: where the section is set
-                    if key and _has_path(d, key[:1]):
+                    if key and has_path(d, key[:1]):
                         return t
                 return layers[0][1]
 
@@ -501,7 +345,7 @@ def load_experiments(
             except ValidationError as e:
                 seen = set()
                 for err in e.errors():
-                    fr = _friendly(dict(err), merged, set())
+                    fr = friendly_error(dict(err), merged, set())
                     if fr is None or fr in seen:
                         continue
                     seen.add(fr)
@@ -511,7 +355,7 @@ def load_experiments(
                         meta = {vtable: VARIANT_META, etable: EXPERIMENT_META}.get(
                             where, DEFAULTS_META
                         )
-                        msg = _message(dict(err), key, meta)
+                        msg = error_message(dict(err), key, meta)
                     problem(msg, where, key, ename, vname)
                 continue
             if installed is not None:

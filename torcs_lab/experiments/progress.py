@@ -6,6 +6,7 @@ from collections.abc import Callable
 from typing import Any
 
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     Progress,
@@ -106,6 +107,18 @@ class RunProgress:
                 self.console.print(f"[red]{self._names(rid)} failed: {first}[/red]")
         elif kind == "stale" and rid is not None:
             self.console.print(
-                f"[yellow]run{rid}: its worker stopped sending heartbeats; "
-                f"now {ev.get('status')}[/yellow]"
+                f"[yellow]run{rid}: its worker died; now {ev.get('status')}"
+                + (" (it resumes from its last checkpoint)" if ev.get("status") == "queued"
+                   else "") + "[/yellow]",
+                highlight=False,
             )
+        elif kind == "resumed" and rid is not None:
+            self.console.print(
+                f"{self._names(rid)}: resuming from its checkpoint at episode "
+                f"{ev.get('episode')}, step {ev.get('step'):,}",
+                highlight=False,
+            )
+        elif kind == "warning":
+            who = f"{self._names(rid)}: " if rid is not None else ""
+            self.console.print(f"[yellow]warning:[/yellow] {escape(who + str(ev.get('message')))}",
+                               highlight=False, soft_wrap=True)

@@ -6,14 +6,25 @@ progress. The trainer is ``torcs_lab.training.trainer.DDPGTrainer`` (imported la
 unless ``trainer_spec`` / ``$TORCS_LAB_TRAINER`` names another class as
 ``package.module:Class`` or ``/path/to/file.py:Class`` (tests use a stand-in trainer).
 
-Resume rule (see ``RunContext.resumed`` in torcs_lab/training/api.py): with
+Resume rule (see ``RunContext.resumed`` in torcs_lab/common/records.py): with
 ``ctx.resume`` the trainer loads its checkpoint and reports the checkpoint's next
 episode index; episodes stored from that index on are deleted, so the database matches
-the checkpoint. ``record_episode`` applies the same rule to each episode it stores.
+the checkpoint. ``record_episode`` applies the same rule to each episode it stores. A
+run re-queued because its worker died (``queue.requeue_stale``, ``queue.queue_runs``)
+always resumes.
+
+Ownership: ``DbRunContext.record_episode`` writes an episode in the same transaction
+that checks the worker still holds the run, so a worker whose run was re-queued and
+taken over never writes into it again (nor checkpoints into its folder).
 
 Signals: the first SIGINT/SIGTERM asks the current run to stop (``ctx.should_stop()``);
-the trainer checkpoints and returns, the run is marked ``cancelled`` and every episode
-already recorded stays. A second signal interrupts at once (still marked cancelled).
+the trainer forgets the episode in flight, checkpoints the start of that episode and
+returns; the run is marked ``cancelled`` and every episode already recorded stays, so
+``--resume`` continues exactly as if never stopped. A second signal interrupts at once
+(still marked cancelled; the resume then starts from the last regular checkpoint).
+
+Warnings for the user (a damaged checkpoint fallen back from, a simulator failure)
+come through ``DbRunContext.warn`` as ``{"type": "warning"}`` events, one line each.
 """
 
 from __future__ import annotations
@@ -26,10 +37,10 @@ import platform
 import signal
 import socket
 import subprocess
+import sys
 import threading
 import time
 import traceback
-import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,25 +49,34 @@ from typing import Any
 from sqlalchemy import Engine, select
 
 from torcs_lab.common.config import RunConfig
-from torcs_lab.common.records import EpisodeRecord, Trainer
-from torcs_lab.db.api import delete_episodes_from, record_episode
-from torcs_lab.db.engine import open_engine
+from torcs_lab.common.records import EpisodeRecord, EvaluationRecord, Trainer
+from torcs_lab.db import (
+    delete_episodes_from,
+    delete_evaluations_after,
+    record_episode,
+    record_evaluation,
+)
+from torcs_lab.db.engine import open_engine, session_scope
 from torcs_lab.db.models import Run
 from torcs_lab.experiments.queue import (
     DEFAULT_MAX_ATTEMPTS,
+    DEFAULT_STALE_S,  # noqa: F401 - re-exported (the runner's knobs, documented here)
+    ENV_STALE_S,  # noqa: F401
     claim_next,
+    default_stale_s,
     finish_run,
     heartbeat,
+    new_worker_id,
     prepare_start,
     requeue_stale,
+    still_owned,
 )
 from torcs_lab.paths import REPO_ROOT
+from torcs_lab.training.checkpoints import CheckpointError
 
 ENV_TRAINER = "TORCS_LAB_TRAINER"
 ENV_HEARTBEAT_S = "TORCS_LAB_HEARTBEAT_S"
-ENV_STALE_S = "TORCS_LAB_STALE_S"
 DEFAULT_HEARTBEAT_S = 10.0
-DEFAULT_STALE_S = 120.0
 
 Sink = Callable[[dict[str, Any]], None]
 """Receives progress events: {"type": "start"|"progress"|"end", "run": id, ...}."""
@@ -71,10 +91,6 @@ def _env_float(name: str, default: float) -> float:
 
 def default_heartbeat_s() -> float:
     return _env_float(ENV_HEARTBEAT_S, DEFAULT_HEARTBEAT_S)
-
-
-def default_stale_s() -> float:
-    return _env_float(ENV_STALE_S, DEFAULT_STALE_S)
 
 
 # --------------------------------------------------------------------------- trainer
@@ -140,10 +156,6 @@ def provenance() -> dict[str, object]:
     }
 
 
-def new_worker_id() -> str:
-    return f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
-
-
 # --------------------------------------------------------------------------- context
 
 
@@ -178,9 +190,11 @@ class DbRunContext:
         stop: StopFlag,
         sink: Sink | None,
         heartbeat_s: float,
+        run_uid: str = "",
     ):
         self.engine = engine
         self.run_id = run_id
+        self.run_uid = run_uid  # runs.uid: recorded in (and checked against) checkpoints
         self.worker_id = worker_id
         self.checkpoint_dir = checkpoint_dir
         self.resume = resume
@@ -225,17 +239,46 @@ class DbRunContext:
 
     # --- RunContext
     def record_episode(self, episode: EpisodeRecord) -> None:
-        with self._lock:
-            record_episode(self.engine, self.run_id, episode)
+        """Commit the episode in the same transaction that checks we still hold the run
+        (and beats its heartbeat): a worker whose run was re-queued and taken over never
+        writes into it again."""
+        if self.lost:
+            return
+        steps = episode.global_step + episode.length
+        with self._lock, session_scope(self.engine) as s:
+            if not still_owned(s, self.run_id, self.worker_id, steps):
+                self.lost = True
+                return
+            record_episode(s, self.run_id, episode)
+            cancel = s.scalar(select(Run.cancel_requested).where(Run.id == self.run_id))
+            self._last_beat = time.monotonic()
         self.episodes = episode.index + 1
-        self.steps_done = max(self.steps_done, episode.global_step + episode.length)
+        self.steps_done = steps
+        if cancel:
+            self.cancelled = True
+
+    def warn(self, message: str) -> None:
+        """A one-line warning for the user (shown by the CLI's progress display)."""
+        if self._sink is not None:
+            self._sink({"type": "warning", "run": self.run_id, "message": message})
+        else:
+            print(f"warning: run{self.run_id}: {message}", file=sys.stderr, flush=True)
+
+    def record_evaluations(self, evaluations: list[EvaluationRecord]) -> None:
+        with self._lock:
+            for ev in evaluations:
+                record_evaluation(self.engine, self.run_id, ev)
         self._beat()
 
     def resumed(self, next_episode: int, global_step: int) -> None:
         with self._lock:
             delete_episodes_from(self.engine, self.run_id, next_episode)
+            delete_evaluations_after(self.engine, self.run_id, global_step)
         self.episodes = next_episode
         self.steps_done = global_step
+        if self._sink is not None and (next_episode or global_step):
+            self._sink({"type": "resumed", "run": self.run_id, "episode": next_episode,
+                        "step": global_step})
 
     def heartbeat(self) -> None:
         if time.monotonic() - self._last_beat >= self._heartbeat_s:
@@ -245,7 +288,7 @@ class DbRunContext:
         return self._stop.is_set() or self.cancelled or self.lost
 
     def progress(self, step: int, total: int, **fields: object) -> None:
-        self.steps_done = max(self.steps_done, int(step))
+        self.steps_done = int(step)  # may go back: a run stopped mid-episode forgets it
         now = time.monotonic()
         if self._sink is None or (now - self._last_progress < 0.2 and step < total):
             return
@@ -307,11 +350,21 @@ def execute_run(
         row = conn.execute(select(Run.config, Run.resume).where(Run.id == run_id)).one()
     config = RunConfig.model_validate(row.config)
     resume = bool(row.resume)
-    cdir = prepare_start(engine, run_id, resume)
-    ctx = DbRunContext(engine, run_id, worker_id, cdir, resume, stop, sink, heartbeat_s)
+    status, error = "done", None
+    try:
+        cdir = prepare_start(engine, run_id, resume)
+    except Exception as e:  # noqa: BLE001 - e.g. a folder that is another run's
+        status, error = "failed", f"{type(e).__name__}: {e}"
+        finish_run(engine, run_id, worker_id, status, error)
+        if sink:
+            sink({"type": "end", "run": run_id, "status": status, "error": error})
+        return status
+    with engine.connect() as conn:
+        uid = conn.scalar(select(Run.uid).where(Run.id == run_id)) or ""
+    ctx = DbRunContext(engine, run_id, worker_id, cdir, resume, stop, sink, heartbeat_s,
+                       run_uid=uid)
     if sink:
         sink({"type": "start", "run": run_id, "total": config.steps, "resume": resume})
-    status, error = "done", None
     ctx.start()
     try:
         trainer = make_trainer(config, trainer_spec, device)
@@ -323,7 +376,10 @@ def execute_run(
         stop.set()
     except Exception as e:  # the trainer's failure is the run's failure, not the worker's
         status = "failed"
-        error = f"{type(e).__name__}: {e}\n\n{traceback.format_exc()}"[-8000:]
+        if isinstance(e, CheckpointError):  # says all in one line: no traceback
+            error = str(e)
+        else:
+            error = f"{type(e).__name__}: {e}\n\n{traceback.format_exc()}"[-8000:]
     finally:
         ctx.close()
     if ctx.lost:
@@ -438,7 +494,9 @@ def run_runs(
         heartbeat_s=heartbeat_s,
         stale_after_s=stale_after_s,
     )
-    if workers <= 1:
+    if workers < 1:
+        raise ValueError(f"workers = {workers}: need at least 1 worker process")
+    if workers == 1:
         return run_worker(db_url, sink=sink, **kwargs).finished
     import multiprocessing as mp
 

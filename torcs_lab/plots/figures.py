@@ -16,44 +16,23 @@ import textwrap
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 import pandas as pd
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session
 
-from torcs_lab.db.api import episodes_frame
+from torcs_lab.db import episodes_frame
 from torcs_lab.db.models import Experiment as ExperimentRow
 from torcs_lab.db.models import Run
 from torcs_lab.paths import results_dir
+from torcs_lab.plots.selection import choose_runs, missing_runs
+from torcs_lab.plots.specs import FIGURES, FigureSpec, XAxis
 
-XAxis = Literal["steps", "episodes"]
+__all__ = ["FIGURES", "FigureData", "FigureSpec", "XAxis", "compare_data", "draw", "figure_data",
+           "figures_dir", "write_figure"]
+
 GRID_POINTS = 200
-
-
-@dataclass(frozen=True)
-class FigureSpec:
-    number: int
-    experiment: str
-    caption: str  # the paper's caption
-    stacked: bool = False  # one panel per variant, stacked (Figure 7)
-
-
-FIGURES: dict[int, FigureSpec] = {
-    3: FigureSpec(3, "single-vs-multi-track", "Training on one track vs. on five tracks."),
-    4: FigureSpec(4, "growing-episode", "Training with a constant vs. a growing episode length."),
-    5: FigureSpec(5, "all-vs-half-sensors", "Training with all vs. half of the sensors."),
-    6: FigureSpec(6, "odd-vs-even", "Training with even-indexed vs. odd-indexed sensors."),
-    7: FigureSpec(
-        7,
-        "reward-center-penalty",
-        "Reward function experiments. From top to bottom: Removed track center distance "
-        "penalty, halved track center distance penalty, gradually reduced track center "
-        "distance penalty.",
-        stacked=True,
-    ),
-}
 
 
 @dataclass
@@ -150,8 +129,9 @@ def figure_data(
     stacked: bool = False,
 ) -> FigureData:
     """The data of ``experiment``'s figure: per (variant, seed) the newest run with
-    episodes (preferring done ones). ``expected`` (variant, seed) pairs, from
-    experiments.toml, are checked: those without a done run are listed in ``missing``."""
+    episodes (preferring done ones; ``selection.choose_runs``). ``expected`` (variant, seed)
+    pairs, from experiments.toml, are checked: those without a done run are listed in
+    ``missing`` (``selection.missing_runs``)."""
     labels = labels or {}
     with Session(engine) as s:
         rows = s.execute(
@@ -161,25 +141,12 @@ def figure_data(
             .order_by(Run.id)
         ).all()
     have_eps = set(episodes_frame(engine, [r.id for r in rows])["run_id"].unique())
-    chosen: dict[tuple[str, int], tuple[int, str]] = {}
-    for r in rows:  # newest wins, but a done run beats an unfinished one
-        key = (r.variant, r.seed)
-        prev = chosen.get(key)
-        if r.id not in have_eps and r.status != "done":
-            continue
-        if prev is None or r.status == "done" or prev[1] != "done":
-            chosen[key] = (r.id, r.status)
-    missing = []
-    for key in expected or []:
-        if key not in chosen:
-            st = [r.status for r in rows if (r.variant, r.seed) == key]
-            why = f"status {st[-1]}, no episodes" if st else "not in the database"
-            missing.append(f"{key[0]} seed {key[1]} ({why})")
-        elif chosen[key][1] != "done":
-            missing.append(f"{key[0]} seed {key[1]} (unfinished: {chosen[key][1]})")
+    runs = [(r.id, r.variant, r.seed, r.status) for r in rows]
+    chosen = choose_runs(runs, have_eps)
+    missing = missing_runs(expected or [], chosen, runs)
     order = list(dict.fromkeys([v for v, _ in expected or []] + [k[0] for k in chosen]))
-    runs = [(rid, v, labels.get(v, v), seed) for (v, seed), (rid, _) in chosen.items()]
-    raw = _frame(engine, runs, x, window)
+    shown = [(rid, v, labels.get(v, v), seed) for (v, seed), (rid, _) in chosen.items()]
+    raw = _frame(engine, shown, x, window)
     fd = FigureData(title or experiment, x, raw, _summary(raw), missing, stacked, order)
     for m in missing:
         warnings.warn(f"{experiment}: missing run {m}", stacklevel=2)

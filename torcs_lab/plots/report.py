@@ -9,9 +9,11 @@ import numpy as np
 import pandas as pd
 from sqlalchemy import Engine
 
-from torcs_lab.db.api import RunInfo, best_baseline_lap, episodes_frame, get_run
+from torcs_lab.common.records import ExperimentOutline
+from torcs_lab.db import RunInfo, best_baseline_lap, episodes_frame, get_run
 from torcs_lab.paths import results_dir
-from torcs_lab.plots.figures import FIGURES, FigureData, XAxis, figure_data, write_figure
+from torcs_lab.plots.figures import FigureData, figure_data, write_figure
+from torcs_lab.plots.specs import FIGURES, ExportFormat, XAxis
 
 SPARK = "▁▂▃▄▅▆▇█"
 
@@ -94,7 +96,9 @@ def summarize_run(
     )
 
 
-def export_run(engine: Engine, ref: str | int, fmt: str, out: Path | None = None) -> Path:
+def export_run(
+    engine: Engine, ref: str | int, fmt: ExportFormat, out: Path | None = None
+) -> Path:
     """Write a run's episodes as CSV or Parquet (reward weights as ``w_<name>`` columns)."""
     if fmt not in ("csv", "parquet"):
         raise ValueError(f"unknown export format {fmt!r}; allowed: csv, parquet")
@@ -126,16 +130,19 @@ def figure_for(
     engine: Engine,
     experiment: str,
     *,
-    expected: list[tuple[str, int]] | None,
-    labels: dict[str, str],
-    description: str = "",
+    outline: ExperimentOutline | None = None,
     figure: int | None = None,
     x: XAxis = "steps",
     window: int = 20,
     out_dir: Path | None = None,
 ) -> Report:
-    """Draw and save the figure of ``experiment`` (the paper's Figure ``figure`` if set)."""
+    """Draw and save the figure of ``experiment`` (the paper's Figure ``figure`` if set).
+
+    ``outline`` (from the experiments file) gives the variant labels, the description and
+    the runs to expect; without it no run can be reported missing.
+    """
     spec = FIGURES.get(figure) if figure is not None else None
+    description = outline.description if outline is not None else ""
     if spec is not None:
         title, stem, stacked = f"Figure {figure}. {spec.caption}", f"figure{figure}", spec.stacked
     else:
@@ -143,8 +150,8 @@ def figure_for(
     fd = figure_data(
         engine,
         experiment,
-        expected=expected,
-        labels=labels,
+        expected=list(outline.expected_runs) if outline is not None else None,
+        labels=dict(outline.labels) if outline is not None else {},
         title=title,
         x=x,
         window=window,

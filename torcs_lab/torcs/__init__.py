@@ -1,1 +1,2 @@
-"""The simulator bridge: TORCS install discovery, the SCR robot module, the SCR client, TorcsEnv."""
+"""The simulator bridge: TORCS install discovery, the SCR robot module and client, race
+supervision (``race``), ``TorcsEnv`` (``env``)."""

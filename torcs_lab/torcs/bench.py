@@ -1,4 +1,5 @@
-"""``torcs-lab bench env``: TorcsEnv throughput and reset latency on real TORCS.
+"""The measurement behind ``torcs-lab bench env`` (the command lives in
+``torcs_lab.cli.bench_cmds``): TorcsEnv throughput and reset latency on real TORCS.
 
 Measures, with the scripted controller driving (:func:`scripted_action`):
 
@@ -18,28 +19,14 @@ load average is printed with them.
 
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
-import os
-import platform
 import statistics
 import time
 from typing import Any
 
-import typer
-
-from torcs_lab.machine import cpu_model, load_1m
+from torcs_lab.machine import machine_info
 
 DEFAULT_TRACK = "g-track-1"
-
-
-def machine() -> dict[str, Any]:
-    return {
-        "cpu": cpu_model(),
-        "cores": os.cpu_count(),
-        "load_avg_1m": round(load_1m(), 2),
-        "python": platform.python_version(),
-    }
 
 
 def _run_env(env: Any, steps: int, record: list[bytes] | None = None) -> float:
@@ -75,14 +62,14 @@ def _run_raw(env: Any, actions: list[bytes]) -> float:
     """Steps/s of the bare SCR round trip: the same action datagrams, replayed on a fresh
     race (same trajectory, the simulation is deterministic), with no parsing at all."""
     env.reset()
-    sock = env._client.sock
+    sock = env.race.client.sock
     send, recv = sock.send, sock.recv
     t0 = time.perf_counter()
     for msg in actions:
         send(msg)
         if recv(16384)[:1] == b"*":
             env.reset()
-            sock = env._client.sock
+            sock = env.race.client.sock
             send, recv = sock.send, sock.recv
     return len(actions) / (time.perf_counter() - t0)
 
@@ -171,93 +158,10 @@ def run_bench(
             "track": track,
             "action_repeat": int(round(50 / control_hz)),
         },
-        "machine": machine(),
+        "machine": machine_info(),
         "runs": {
             "env": [round(x, 1) for x in env_rates],
             "raw": [round(x, 1) for x in raw_rates],
             "parallel": [round(x, 1) for x in par_rates],
         },
     }
-
-
-def bench_env(
-    control_hz: float = typer.Option(
-        50.0, "--control-hz", help="Control rate (must divide 50): 50 or 5 typically."
-    ),
-    envs: int = typer.Option(
-        2, "--envs", help="Parallel env processes for the parallel run (1 skips it)."
-    ),
-    steps: int = typer.Option(20_000, "--steps", help="Env steps per measurement."),
-    repeats: int = typer.Option(3, "--repeats", help="Repeats; medians are reported."),
-    track: str = typer.Option(DEFAULT_TRACK, "--track", help="Track to drive on."),
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead."),
-) -> None:
-    """TorcsEnv steps/s (1 env and K in parallel) and reset latency on real TORCS."""
-    from rich.console import Console
-    from rich.progress import Progress
-
-    from torcs_lab.torcs import tracks
-    from torcs_lab.torcs.errors import TorcsError
-
-    err = Console(stderr=True)
-    k = 50.0 / control_hz if control_hz > 0 else float("inf")
-    if control_hz > 50 or abs(k - round(k)) > 1e-9:
-        err.print(f"[red]error:[/red] --control-hz {control_hz:g}: must divide 50")
-        raise typer.Exit(2)
-    if envs < 1 or steps < 1 or repeats < 1:
-        err.print("[red]error:[/red] --envs, --steps and --repeats must be >= 1")
-        raise typer.Exit(2)
-    try:
-        tracks.find_track(track)
-    except tracks.UnknownTrackError as e:
-        err.print(f"[red]error:[/red] --track: {e}")
-        raise typer.Exit(2) from None
-    total = repeats * 2 + (repeats if envs > 1 else 0)
-    try:
-        with Progress(console=err, transient=True) as prog:
-            task = prog.add_task("bench env", total=total)
-            res = run_bench(
-                control_hz, envs, steps, repeats, track, progress=lambda: prog.advance(task)
-            )
-    except TorcsError as e:
-        err.print(f"[red]error:[/red] {e}")
-        raise typer.Exit(1) from None
-    if as_json:
-        print(json.dumps(res))
-        return
-    con = Console()
-    m, s = res["machine"], res["settings"]
-    con.print(
-        f"machine: {m['cpu']}, {m['cores']} cores, load avg {m['load_avg_1m']} "
-        f"(Python {m['python']})",
-        highlight=False,
-    )
-    con.print(
-        f"settings: {s['control_hz']:g} Hz ({s['action_repeat']} tick(s) per step), "
-        f"track {s['track']}, {s['steps']:,} steps x {s['repeats']} repeats, "
-        f"{s['envs']} parallel envs",
-        highlight=False,
-    )
-    con.print(
-        f"raw SCR round trip (baseline): {res['raw_steps_per_s']:,.0f} steps/s", highlight=False
-    )
-    con.print(
-        f"TorcsEnv + scripted controller: {res['steps_per_s']:,.0f} steps/s "
-        f"({res['env_vs_raw']:.2f}x baseline)",
-        highlight=False,
-    )
-    con.print(
-        f"reset after an episode: {res['reset_ms']:.1f} ms median (max "
-        f"{res['reset_ms_max']:.1f}); back to back: {res['reset_back_to_back_ms']:.1f} ms",
-        highlight=False,
-    )
-    if res["parallel_steps_per_s"] is not None:
-        con.print(
-            f"{s['envs']} envs in parallel: {res['parallel_steps_per_s']:,.0f} steps/s "
-            f"total ({res['parallel_vs_single']:.2f}x one env)",
-            highlight=False,
-        )
-
-
-def register(bench_app: typer.Typer) -> None:
-    bench_app.command("env")(bench_env)

@@ -6,6 +6,7 @@ that fixes it.
 
 from __future__ import annotations
 
+import hashlib
 import importlib
 import time
 from dataclasses import dataclass
@@ -26,6 +27,8 @@ PYTHON_DEPS = (
     "plotnine",
     "pydantic",
     "pyarrow",
+    "imageio",
+    "imageio_ffmpeg",
 )
 
 
@@ -36,6 +39,28 @@ class Check:
     detail: str
     fix: str = ""  # the command that fixes it (empty when ok)
     required: bool = True  # a failed optional check only warns
+
+
+def _stale_build(so: Path, sources: list[Path]) -> str | None:
+    """Why the robot build ``so`` does not match its sources, or None when it does.
+
+    The build stamp's ``source=<sha256>  <file>`` lines (written by the robot Makefile, one
+    per source file and the Makefile itself) decide where present, since file times do not
+    survive a copy of the tree; older builds are judged by the modification times of
+    ``sources``.
+    """
+    stamp = so.parent / f"{install.MODULE}.build"
+    lines = stamp.read_text().splitlines() if stamp.is_file() else []
+    recorded = [ln.removeprefix("source=").split(None, 1) for ln in lines
+                if ln.startswith("source=")]
+    if recorded:
+        robot = Path(__file__).parent / "robot"
+        changed = [name for digest, name in recorded
+                   if not (robot / name).is_file()
+                   or hashlib.sha256((robot / name).read_bytes()).hexdigest() != digest]
+        return f"was built from other versions of {', '.join(changed)}" if changed else None
+    newer = [p.name for p in sources if p.stat().st_mtime > so.stat().st_mtime]
+    return f"is older than {', '.join(newer)}" if newer else None
 
 
 def run_checks(smoke: bool = True) -> list[Check]:
@@ -65,15 +90,15 @@ def run_checks(smoke: bool = True) -> list[Check]:
 
     so = install.robot_so()
     src = Path(__file__).parent / "robot"
+    # in the robot Makefile's order ($(SRCS) $(HDRS)): the build stamp hashes them so
     sources = [
-        p for p in (src / "torcslab.cpp", src / "geometry.cpp", src / "geometry.h") if p.is_file()
+        p for p in (src / "torcslab.cpp", src / "geometry.cpp", src / "telemetry.cpp",
+                    src / "geometry.h", src / "telemetry.h") if p.is_file()
     ]
     if so.is_file():
-        stale = [p.name for p in sources if p.stat().st_mtime > so.stat().st_mtime]
+        stale = _stale_build(so, sources)
         if stale:
-            out.append(
-                Check("robot build", False, f"{so} is older than {', '.join(stale)}", "make robot")
-            )
+            out.append(Check("robot build", False, f"{so} {stale}", "make robot"))
         else:
             out.append(Check("robot build", True, str(so)))
     else:
@@ -87,7 +112,7 @@ def run_checks(smoke: bool = True) -> list[Check]:
 
     from torcs_lab.torcs import scr
 
-    fast, native = scr._accelerators()
+    fast, native = scr.accelerators()
     have = [n for n, m in (("_scrfast", fast), ("libscrparse.so", native)) if m is not None]
     out.append(
         Check(
@@ -121,6 +146,7 @@ def run_checks(smoke: bool = True) -> list[Check]:
         out.append(Check("Python deps", False, f"cannot import {', '.join(missing)}", "make venv"))
     else:
         out.append(Check("Python deps", True, ", ".join(PYTHON_DEPS)))
+    out.append(_postgres_driver())
 
     if smoke:
         if all(c.ok for c in out if c.required):
@@ -130,6 +156,20 @@ def run_checks(smoke: bool = True) -> list[Check]:
                 Check("TorcsEnv smoke test", False, "skipped: fix the problems above", "make setup")
             )
     return out
+
+
+def _postgres_driver() -> Check:
+    """psycopg 3, for postgresql:// results databases (optional: SQLite needs nothing)."""
+    try:
+        psycopg = importlib.import_module("psycopg")
+        impl = getattr(getattr(psycopg, "pq", None), "__impl__", "?")
+        return Check("PostgreSQL driver", True,
+                     f"psycopg {getattr(psycopg, '__version__', '?')} ({impl})", required=False)
+    except Exception as e:  # noqa: BLE001 - any import failure means "not usable"
+        return Check("PostgreSQL driver", False,
+                     f"psycopg not importable ({type(e).__name__}): postgresql:// --db URLs "
+                     "will not work (SQLite is unaffected)",
+                     "pip install -e '.[postgres]' (make setup does)", required=False)
 
 
 def _smoke() -> Check:

@@ -1,27 +1,34 @@
 """``TorcsEnv``: the real TORCS simulator as a lockstep gymnasium environment.
 
-Each ``reset()`` launches a fresh headless ``torcs-bin`` race (console mode, no
+Each ``reset()`` starts a fresh headless ``torcs-bin`` race (console mode, no
 window, not paced to the wall clock) whose only car is driven by the torcslab
 robot; every ``step()`` is one UDP round trip: the action goes out, the robot
 applies it for ``50 / control_hz`` robot ticks (0.02 s each) and answers with the
-next observation. The simulation waits for every action (lockstep).
+next observation. The simulation waits for every action (lockstep). ``step()`` is
+``send_action()`` then ``receive()``: a caller that splits it works while the simulator
+runs the control step (the trainer runs its gradient update there).
+
+Two parts: ``TorcsEnv`` (this module) is the gymnasium API and the episode's
+bookkeeping: spaces, action parsing and clipping, the automatic gearbox, lap times
+and the info dict. The races themselves (launching, pre-launching the next one,
+port retries, the external-server mode, crash and hang diagnosis) belong to its
+:class:`~torcs_lab.torcs.race.RaceSupervisor`, ``env.race``.
 
 Observations are dicts keyed by the SCR protocol's names, in the protocol's units
 (angle rad, speeds km/h, distances m, rpm); see :data:`OBS_BOUNDS`.
 
-Automatic gearbox (unless ``manual_gear``), from the current observation: gear 1
-when the car is in neutral or reverse (as at the start); shift up when rpm > 8500
-(gear < 6), down when rpm < 4000 (gear > 1). With car1-trb1's ratios (3.0, 1.9,
-1.4, 1.1, 0.9, ...; limiter 9152 rpm) an upshift lands above 4000 rpm and a
-downshift below 8500 rpm, so it never hunts.
+Automatic gearbox (:func:`auto_gear`, unless ``manual_gear``), from the current
+observation: gear 1 when the car is in neutral or reverse (as at the start); shift
+up when rpm > 8500 (gear < 6), down when rpm < 4000 (gear > 1). With car1-trb1's
+ratios (3.0, 1.9, 1.4, 1.1, 0.9, ...; limiter 9152 rpm) an upshift lands above
+4000 rpm and a downshift below 8500 rpm, so it never hunts.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
-import os
-import subprocess
+import weakref
 from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
@@ -29,6 +36,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from torcs_lab.common.control import ACTION_HIGH, ACTION_LOW, ACTION_NAMES, ROBOT_HZ, action_repeat
 from torcs_lab.common.sensors import DEFAULT_ANGLES, STATE_SIZES
 from torcs_lab.torcs import install, launcher, scr, tracks
 from torcs_lab.torcs.errors import (
@@ -38,6 +46,7 @@ from torcs_lab.torcs.errors import (
     TorcsNotInstalled,
     TorcsTimeout,
 )
+from torcs_lab.torcs.race import RaceSetup, RaceSupervisor, parse_server
 
 __all__ = [
     "TorcsEnv",
@@ -50,14 +59,17 @@ __all__ = [
     "ROBOT_TICK_S",
     "UP_RPM",
     "DOWN_RPM",
+    "auto_gear",
 ]
 
-ROBOT_TICK_S = 0.02
+ROBOT_TICK_S = 1.0 / ROBOT_HZ
 """Nominal simulated seconds between robot calls (TORCS' RCM_MAX_DT_ROBOTS). The race
 engine calls robots after 10 or 11 physics steps of 2 ms, ~0.021 s on average, so
 ``info["sim_time"]`` is taken from the lap clock instead of step counts."""
 UP_RPM = 8500.0
 DOWN_RPM = 4000.0
+GEAR_MIN, GEAR_MAX = -1, 6
+"""The manual gearbox's range (the action's 4th value with ``manual_gear``)."""
 _ANGLE_MAX = math.pi + 1e-5  # the robot prints 6 decimals: 3.141593 > pi
 _INF = math.inf
 
@@ -84,11 +96,9 @@ OBS_BOUNDS: dict[str, tuple[float, float]] = {
 }
 """Range of each observation field (physical/protocol units)."""
 
-_ACTION_NAMES = ("steer", "accel", "brake", "gear")
-PRELAUNCH = os.environ.get("TORCS_LAB_PRELAUNCH", "1") != "0"
-"""Start each next episode's torcs-bin in the background while the current one runs, so
-``reset()`` only swaps it in (~ms instead of ~20-50 ms). ``TORCS_LAB_PRELAUNCH=0`` turns
-it off (then each env holds one torcs-bin instead of two)."""
+_ACTION_NAMES = (*ACTION_NAMES, "gear")
+# the clipping bounds of steer, accel, brake (torcs_lab.common.control), unpacked once
+(_STEER_LO, _ACCEL_LO, _BRAKE_LO), (_STEER_HI, _ACCEL_HI, _BRAKE_HI) = ACTION_LOW, ACTION_HIGH
 _RESET_OPTIONS = ("track", "laps")
 
 
@@ -103,15 +113,8 @@ def _observation_space() -> spaces.Dict:
     )
 
 
-def _parse_server(server: str) -> tuple[str, int]:
-    host, sep, port_s = server.rpartition(":")
-    if not sep or not host or not port_s.isdigit() or not 0 < int(port_s) < 65536:
-        raise ValueError(f"server {server!r}: expected 'host:port' with a port in 1..65535")
-    return host, int(port_s)
-
-
 def auto_gear(gear: float, rpm: float) -> int:
-    """The env's automatic gearbox (see the module docstring; ``step`` inlines it)."""
+    """The env's automatic gearbox (see the module docstring): the gear to send."""
     g = int(gear)
     if g < 1:
         return 1
@@ -140,6 +143,8 @@ class TorcsEnv(gym.Env):
             torcs serve``); then no TORCS is launched and ``track``/``car`` are the
             server's business.
         reward_fn: ``obs -> float``; the reward is 0.0 without it.
+
+    ``env.race`` (:class:`~torcs_lab.torcs.race.RaceSupervisor`) runs the races.
     """
 
     metadata = {"render_modes": []}
@@ -157,31 +162,16 @@ class TorcsEnv(gym.Env):
         reward_fn: Callable[[dict[str, np.ndarray]], float] | None = None,
     ):
         super().__init__()
-        if (
-            not isinstance(control_hz, int | float)
-            or not math.isfinite(control_hz)
-            or control_hz <= 0
-            or control_hz > 50
-        ):
-            raise ValueError(
-                f"control_hz {control_hz!r}: must be in (0, 50] and divide 50 (50, 25, 10, 5, ...)"
-            )
-        k = 50.0 / control_hz
-        if abs(k - round(k)) > 1e-9:
-            raise ValueError(
-                f"control_hz {control_hz!r}: must divide 50 (50, 25, 10, 5, ...): "
-                "the robot repeats each action for 50/control_hz robot ticks"
-            )
+        self.action_repeat = action_repeat(control_hz)  # ValueError naming control_hz
         if not isinstance(timeout_s, int | float) or not math.isfinite(timeout_s) or timeout_s <= 0:
             raise ValueError(f"timeout_s {timeout_s!r}: must be a positive number of seconds")
         self.angles = tuple(float(a) for a in (DEFAULT_ANGLES if angles is None else angles))
         scr.init_message(self.angles)  # validates count and range
-        self.server = _parse_server(server) if server is not None else None
+        self.server = parse_server(server) if server is not None else None
         if self.server is None:
             tracks.find_track(track)  # UnknownTrackError lists the installed tracks
         self.track = track
         self.control_hz = float(control_hz)
-        self.action_repeat = int(round(k))
         self.manual_gear = bool(manual_gear)
         self.car = car
         self.timeout_s = float(timeout_s)
@@ -189,28 +179,25 @@ class TorcsEnv(gym.Env):
         self.laps = launcher.DEFAULT_LAPS
 
         n_act = 4 if self.manual_gear else 3
-        low = np.array([-1.0, 0.0, 0.0, -1.0][:n_act], dtype=np.float32)
-        high = np.array([1.0, 1.0, 1.0, 6.0][:n_act], dtype=np.float32)
+        low = np.array([*ACTION_LOW, GEAR_MIN][:n_act], dtype=np.float32)
+        high = np.array([*ACTION_HIGH, GEAR_MAX][:n_act], dtype=np.float32)
         self.action_space = spaces.Box(low, high, dtype=np.float32)
         self.observation_space = _observation_space()
 
-        self._proc: launcher.TorcsProcess | None = None
-        self._other: launcher.TorcsProcess | None = None  # runs the standby race
-        self._standby: tuple[scr.SCRClient, tuple] | None = None
-        self._last_key: tuple | None = None
-        self._client: scr.SCRClient | None = None
-        self._parser = scr.StateParser()
-        self._idx: dict[str, int] = {}
-        self._layout_seen: object = None
-        fast, _ = scr._accelerators()
-        self._format = fast.format_action if fast is not None else scr.format_action
+        self.race = RaceSupervisor(self.server)
+        self._client: scr.SCRClient | None = None  # the race's client, for the hot path
+        # the parser tells us when it learns a layout (weakly: no env <-> parser cycle)
+        on_layout = weakref.WeakMethod(self._on_layout)
+        self._parser = scr.StateParser(on_layout=lambda slices: on_layout()(slices))
+        self._format = scr.fast_action_formatter()
         self._obs: dict[str, np.ndarray] | None = None
         self._flat: np.ndarray | None = None
         self._done = False
+        self._sent = False  # send_action() done, receive() not yet
         self._steps = 0
         self._lap_times: list[float] = []
         self._lap_sum = 0.0
-        self._best = None
+        self._best: float | None = None
         self._termination: str | None = None
         self._prev_cur = 0.0
 
@@ -222,8 +209,8 @@ class TorcsEnv(gym.Env):
         """Start a new race and return ``(obs, info)`` at the green light.
 
         Each episode is a fresh torcs-bin race (pre-launched in the background when the
-        track is unchanged, see :data:`PRELAUNCH`); a crashed or hung race of the last
-        episode does not matter.
+        setup is unchanged, see :data:`torcs_lab.torcs.race.PRELAUNCH`); a crashed or
+        hung race of the last episode does not matter.
 
         ``options``: ``track`` (name) switches the track; ``laps`` sets the race length
         (default 1000: episodes end by the trainer's rules, not the race's). The
@@ -250,13 +237,18 @@ class TorcsEnv(gym.Env):
         self._steps = 0
         self._lap_times = []
         self._lap_sum = 0.0
-        self._best: float | None = None
+        self._best = None
         self._termination = None
+        self._done = True  # until the new race has sent its first state
+        self._sent = False
+        self._client = None
+        setup = RaceSetup(self.track, self.car, self.action_repeat, self.timeout_s, self.laps,
+                          self.angles)
+        data = self.race.start(setup)
+        self._client = self.race.client
         self._done = False
-        self._prev_cur = 0.0
-        data = self._start_episode()
-        self._set_obs(data)
-        self._prev_cur = float(self._flat[self._idx["curLapTime"]])
+        self._flat, self._obs = self._parser.parse_obs(data)
+        self._prev_cur = self._flat.item(self._i_cur)
         return self._obs, self._info()
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
@@ -266,32 +258,52 @@ class TorcsEnv(gym.Env):
         engine ended the car's race (``info["termination"]`` says why; ``obs`` is then the
         last observation), ``truncated`` always False. Raises ``ValueError`` for a bad
         action, :class:`TorcsTimeout` / :class:`TorcsCrashed` when the race fails.
+
+        The same as :meth:`send_action` then :meth:`receive`.
         """
+        self._send(action, "step")
+        return self.receive()
+
+    def send_action(self, action: Any) -> None:
+        """The first half of :meth:`step`: check and send the action, and return at once.
+        The simulator runs the control step meanwhile (the caller may work, e.g. run a
+        gradient update); :meth:`receive` then returns what ``step`` would have. Exactly
+        one ``receive`` must follow each ``send_action``."""
+        self._send(action, "send_action")
+
+    def _send(self, action: Any, call: str) -> None:
         client = self._client
-        if client is None or self._obs is None or self._done:
-            if self._done and self._obs is not None:
-                raise TorcsError(
-                    f"step() after the episode ended ({self._termination}); call reset()"
-                )
-            raise TorcsError("step() before reset()")
+        if client is None or self._obs is None or self._done or self._sent:
+            self._not_ready(call)
         steer, accel, brake, gear = self._action(action)
         msg = self._format(steer, accel, brake, gear, 0.0, 0, 0)
-        # the hot path talks to the socket directly; errors are sorted out in _io_error
+        # the hot path talks to the socket directly; the race sorts errors out
         try:
             if client.spin_s:
                 client.send(msg)
-                data = client.recv()
             else:
-                sock = client.sock
-                sock.send(msg)
-                data = sock.recv(16384)
+                client.sock.send(msg)
         except (OSError, TorcsError) as e:
-            self._io_error(e)
+            self._failed(e)
+        self._sent = True
+
+    def receive(self) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]:
+        """The second half of :meth:`step`: wait for the observation that answers the
+        action :meth:`send_action` sent; returns ``(obs, reward, terminated, truncated,
+        info)`` as ``step`` does."""
+        client = self._client
+        if not self._sent or client is None:
+            raise TorcsError("receive() without send_action() before it")
+        self._sent = False
+        try:
+            data = client.recv() if client.spin_s else client.sock.recv(16384)
+        except (OSError, TorcsError) as e:
+            self._failed(e)
         if not data or data[0] == 42:  # b"*...": a special message
-            self._special(data)
+            self._race_ended(data)
             return self._obs, self._reward(), True, False, self._info()
         self._steps += 1
-        self._set_obs(data)
+        self._flat, self._obs = self._parser.parse_obs(data)
         cur = self._flat.item(self._i_cur)
         if cur < self._prev_cur - 1e-6:  # the lap clock restarted: a lap is complete
             lap = self._flat.item(self._i_last)
@@ -301,32 +313,39 @@ class TorcsEnv(gym.Env):
         self._prev_cur = cur
         return self._obs, self._reward(), False, False, self._info()
 
-    def _io_error(self, e: BaseException) -> None:
-        """A failed send/recv of a step: raise the specific error (never returns)."""
-        if isinstance(e, TorcsTimeout | TimeoutError):
-            self._hung()
-        if isinstance(e, TorcsCrashed | ConnectionError):
-            self._crashed()
-        raise e
-
     def close(self) -> None:
         """Stop the race and free the instance folder; safe to call twice.
 
         With ``server=...`` the server's running race is ended (meta=1) instead.
         """
-        if self.server is not None and self._client is not None and not self._done:
-            with contextlib.suppress(TorcsError):
-                self._client.send(scr.format_action(0.0, 0.0, 0.0, 0, meta=1))
-        self._end_episode()
-        if self._standby is not None:
-            self._standby[0].close()
-            self._standby = None
-        for proc in (self._proc, self._other):
-            if proc is not None:
-                proc.close()
-        self._proc = self._other = None
+        self.race.close()
+        self._done = True
+        self._sent = False
+        self._client = None
 
     # ------------------------------------------------------------------ internals
+
+    def _not_ready(self, call: str) -> NoReturn:
+        if self._sent:
+            raise TorcsError("send_action() twice: receive() the answer to the first")
+        if self._done and self._obs is not None:
+            raise TorcsError(f"{call}() after the episode ended ({self._termination}); "
+                             "call reset()")
+        raise TorcsError(f"{call}() before reset()")
+
+    def _failed(self, e: BaseException) -> NoReturn:
+        """A step's send/recv failed: the race raises the specific error."""
+        try:
+            self.race.diagnose(e)
+        finally:
+            self._done = not self.race.running
+
+    def _race_ended(self, data: bytes) -> None:
+        """A special message instead of a state: the termination reason, or an error."""
+        try:
+            self._termination = self.race.end_reason(data)
+        finally:
+            self._done = not self.race.running
 
     def _action(self, action: Any) -> tuple[float, float, float, int]:
         n = 4 if self.manual_gear else 3
@@ -351,36 +370,36 @@ class TorcsEnv(gym.Env):
             for name, v in zip(_ACTION_NAMES, vals, strict=False):
                 if not math.isfinite(v):
                     raise ValueError(f"action {name} = {v}: must be finite")
-        steer = -1.0 if steer < -1.0 else (1.0 if steer > 1.0 else steer)
-        accel = 0.0 if accel < 0.0 else (1.0 if accel > 1.0 else accel)
-        brake = 0.0 if brake < 0.0 else (1.0 if brake > 1.0 else brake)
+        steer = _STEER_LO if steer < _STEER_LO else (_STEER_HI if steer > _STEER_HI else steer)
+        accel = _ACCEL_LO if accel < _ACCEL_LO else (_ACCEL_HI if accel > _ACCEL_HI else accel)
+        brake = _BRAKE_LO if brake < _BRAKE_LO else (_BRAKE_HI if brake > _BRAKE_HI else brake)
         if self.manual_gear:
             g = vals[3]
             if not math.isfinite(g):
                 raise ValueError(f"action gear = {g}: must be finite")
             g = int(round(g))
-            return steer, accel, brake, -1 if g < -1 else (6 if g > 6 else g)
-        # automatic gearbox (see the module docstring), inlined: this runs every step
+            g = GEAR_MIN if g < GEAR_MIN else (GEAR_MAX if g > GEAR_MAX else g)
+            return steer, accel, brake, g
         flat = self._flat
-        gear = int(flat.item(self._i_gear))
-        rpm = flat.item(self._i_rpm)
-        if gear < 1:
-            gear = 1
-        elif rpm > UP_RPM and gear < 6:
-            gear += 1
-        elif rpm < DOWN_RPM and gear > 1:
-            gear -= 1
-        return steer, accel, brake, gear
+        return steer, accel, brake, auto_gear(flat.item(self._i_gear), flat.item(self._i_rpm))
 
-    def _set_obs(self, data: bytes) -> None:
-        # one new buffer per step, 19 views into it: stored observations never change
-        self._flat, self._obs = self._parser.parse_obs(data)
-        if self._parser._layout is not self._layout_seen:  # first message, or a new layout
-            self._layout_seen = self._parser._layout
-            idx = self._idx = {name: s.start for name, s in self._parser.slices().items()}
-            self._i_cur, self._i_last = idx["curLapTime"], idx["lastLapTime"]
-            self._i_gear, self._i_rpm = idx["gear"], idx["rpm"]
-            self._i_dist, self._i_dmg = idx["distRaced"], idx["damage"]
+    def _on_layout(self, slices: dict[str, slice]) -> None:
+        """The parser learnt a (new) message layout: where the fields we read lie."""
+        self._i_cur, self._i_last = slices["curLapTime"].start, slices["lastLapTime"].start
+        self._i_gear, self._i_rpm = slices["gear"].start, slices["rpm"].start
+        self._i_dist, self._i_dmg = slices["distRaced"].start, slices["damage"].start
+        pose = slices.get(scr.POSE_GROUP)  # the robot's extension; absent from other servers
+        self._i_pose = pose.start if pose is not None and pose.stop - pose.start == 4 else None
+
+    def pose(self) -> tuple[float, float, float, float] | None:
+        """The car's world position (m) and heading (rad) at the last observation:
+        ``(x, y, z, yaw)`` from the robot's ``pose`` extension of the state message; None
+        before the first observation or from a server that does not send it."""
+        i = getattr(self, "_i_pose", None)
+        if i is None or self._flat is None:
+            return None
+        x, y, z, yaw = self._flat[i : i + 4].tolist()
+        return x, y, z, yaw
 
     def _reward(self) -> float:
         return float(self.reward_fn(self._obs)) if self.reward_fn is not None else 0.0
@@ -399,173 +418,6 @@ class TorcsEnv(gym.Env):
             "damage": flat.item(self._i_dmg),
             "termination": self._termination,
         }
-
-    def _special(self, data: bytes) -> None:
-        if data.startswith(scr.SHUTDOWN):
-            self._termination = scr.shutdown_reason(data)
-            self._done = True
-            self._end_episode(kill=False)
-            return
-        if data.startswith(scr.TIMEOUT):
-            self._end_episode()
-            self._robot_timeout()
-        if data.startswith(scr.RESTART):
-            self._termination = "restart"
-            self._done = True
-            self._end_episode(kill=False)
-            return
-        raise ProtocolError(f"unexpected message from the SCR server: {data[:80]!r}")
-
-    def _recv(self) -> bytes:
-        try:
-            return self._client.recv()
-        except TorcsCrashed:
-            self._crashed()
-        except TorcsTimeout:
-            self._hung()
-        raise AssertionError("unreachable")
-
-    def _hung(self) -> NoReturn:
-        """Nothing came from TORCS in time: a crash if the process is gone, else a hang."""
-        if self._proc is not None and not self._proc.alive():
-            self._crashed()
-        self._end_episode()
-        raise TorcsTimeout(
-            f"TORCS sent nothing for {self.timeout_s:g} s (hung); the race was killed, call reset()"
-        ) from None
-
-    def _crashed(self) -> None:
-        detail, rc = "", None
-        if self._proc is not None:
-            if self._proc.alive():  # connection refused but alive: give it a moment to exit
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    self._proc.proc.wait(timeout=0.5)
-            rc = self._proc.returncode()
-            tail = self._proc.log_tail()
-            detail = f" (exit status {rc}); log {self._proc.log_path}:\n{tail}"
-        self._end_episode()
-        if rc == launcher.EXIT_ACTION_TIMEOUT:
-            self._robot_timeout()
-        raise TorcsCrashed(f"torcs-bin stopped in the middle of the episode{detail}")
-
-    def _robot_timeout(self) -> None:
-        raise TorcsTimeout(
-            f"the robot waited more than timeout_s={self.timeout_s:g} s for an "
-            "action and ended the race; call reset() (raise timeout_s if the "
-            "agent needs longer between steps)"
-        )
-
-    def _end_episode(self, kill: bool = True) -> None:
-        self._done = True
-        if self._client is not None:
-            self._client.close()
-            self._client = None
-        if kill and self._proc is not None:
-            self._proc.kill()
-
-    def _start_episode(self) -> bytes:
-        if self.server is not None and self._client is not None and not self._done:
-            # End the server's running race (SCR restart request); `torcs serve` then
-            # starts the next one and we identify again.
-            with contextlib.suppress(TorcsError):
-                self._client.send(scr.format_action(0.0, 0.0, 0.0, 0, meta=1))
-        self._end_episode()
-        if self.server is not None:
-            host, port = self.server
-            self._client = scr.SCRClient(host, port, angles=self.angles, timeout_s=self.timeout_s)
-            self._client.identify()
-            return self._first_state()
-        key = self._race_key()
-        # Pre-launch only while consecutive episodes share a race setup: a trainer that
-        # cycles tracks would otherwise pay for a useless start-up every episode.
-        repeat_setup = self._last_key is None or key == self._last_key
-        self._last_key = key
-        standby, self._standby = self._standby, None
-        if standby is not None:
-            client, skey = standby
-            if skey == key and self._other is not None and self._other.alive():
-                # The standby race has loaded while the last episode ran: swap it in.
-                self._proc, self._other = self._other, self._proc
-                self._client = client
-                try:
-                    self._client.identify(alive=self._proc.alive)
-                    data = self._first_state()
-                except TorcsError:
-                    self._end_episode()  # start afresh below
-                else:
-                    self._prelaunch(key)
-                    return data
-            else:
-                client.close()
-                if self._other is not None:
-                    self._other.kill()
-        data = self._start_fresh(key)
-        if repeat_setup:
-            self._prelaunch(key)
-        return data
-
-    def _race_key(self) -> tuple:
-        return (self.track, self.car, self.action_repeat, self.timeout_s, self.laps, self.angles)
-
-    def _launch(self, proc: launcher.TorcsProcess, connect_ms: int) -> scr.SCRClient:
-        port = launcher.free_udp_port()
-        client = scr.SCRClient("127.0.0.1", port, angles=self.angles, timeout_s=self.timeout_s)
-        spec = launcher.RaceSpec(
-            track=self.track,
-            car=self.car,
-            port=port,
-            repeat=self.action_repeat,
-            timeout_ms=int(self.timeout_s * 1000),
-            connect_ms=connect_ms,
-            laps=self.laps,
-            client_port=client.local_port,
-        )
-        try:
-            proc.start(spec)
-        except BaseException:
-            client.close()
-            raise
-        return client
-
-    def _prelaunch(self, key: tuple) -> None:
-        """Start the next episode's race now, so that the next reset() finds it loaded."""
-        if not PRELAUNCH:
-            return
-        try:
-            if self._other is None:
-                self._other = launcher.TorcsProcess()
-            # it waits for our handshake as long as it takes (it dies with us)
-            self._standby = (self._launch(self._other, connect_ms=0), key)
-        except (TorcsError, OSError, ValueError):
-            self._standby = None
-
-    def _start_fresh(self, key: tuple) -> bytes:
-        if self._proc is None:
-            self._proc = launcher.TorcsProcess()
-        last_err: TorcsError | None = None
-        for _attempt in range(3):  # a port taken between choosing and binding: try another
-            self._client = self._launch(self._proc, connect_ms=int(self.timeout_s * 1000))
-            try:
-                self._client.identify(alive=self._proc.alive)
-                return self._first_state()
-            except TorcsCrashed as e:
-                tail = self._proc.log_tail()
-                last_err = TorcsCrashed(f"{e}; log {self._proc.log_path}:\n{tail}")
-                self._end_episode()
-                if "cannot bind" not in tail:
-                    break
-            except TorcsTimeout:
-                self._end_episode()
-                raise
-        assert last_err is not None
-        raise last_err
-
-    def _first_state(self) -> bytes:
-        data = self._recv()
-        if data[:1] == b"*":
-            raise ProtocolError(f"expected the first state message, got {data[:80]!r}")
-        self._done = False
-        return data
 
     def __del__(self) -> None:  # pragma: no cover - best effort at interpreter shutdown
         with contextlib.suppress(Exception):

@@ -61,13 +61,21 @@ def race_xml(spec: RaceSpec) -> str:
 
 
 def race_file_xml(track: str, category: str, module: str, idx: int, laps: int, *,
-                  name: str, description: str, max_damage: int | None = None) -> str:
+                  name: str, description: str, max_damage: int | None = None,
+                  extra_drivers: tuple[tuple[str, int], ...] = ()) -> str:
     """A console-mode race file for one driver (robot ``module``, driver ``idx``).
 
-    ``max_damage`` None keeps the race engine's default damage limit.
+    ``max_damage`` None keeps the race engine's default damage limit. ``extra_drivers``:
+    ``(module, idx)`` of further drivers, on the grid behind the first (in single file:
+    the first driver's grid slot is the same as alone), e.g. the torcslab recorder.
     """
     damage = ("" if max_damage is None else
               f'\n    <attnum name="maximum dammage" val="{int(max_damage)}"/>')
+    drivers = [(module, idx), *extra_drivers]
+    entries = "\n".join(f"""    <section name="{i}">
+      <attnum name="idx" val="{d_idx}"/>
+      <attstr name="module" val="{d_mod}"/>
+    </section>""" for i, (d_mod, d_idx) in enumerate(drivers, start=1))
     return f"""<?xml version="1.0" encoding="UTF-8"?>
 <!DOCTYPE params SYSTEM "params.dtd">
 <params name="{name}" type="param" mode="mw">
@@ -106,13 +114,10 @@ def race_file_xml(track: str, category: str, module: str, idx: int, laps: int, *
     </section>
   </section>
   <section name="Drivers">
-    <attnum name="maximum number" val="1"/>
+    <attnum name="maximum number" val="{len(drivers)}"/>
     <attstr name="focused module" val="{module}"/>
     <attnum name="focused idx" val="{idx}"/>
-    <section name="1">
-      <attnum name="idx" val="{idx}"/>
-      <attstr name="module" val="{module}"/>
-    </section>
+{entries}
   </section>
 </params>
 """
@@ -127,6 +132,11 @@ def free_udp_port() -> int:
 
 def instances_root() -> Path:
     return cache_dir() / "instances"
+
+
+def outline_dir() -> Path:
+    """Where the robot writes each track's outline, once per track (``<track>.json``)."""
+    return cache_dir() / "tracks"
 
 
 # Every live process, so that interpreter exit kills what close() did not.
@@ -215,6 +225,8 @@ class TorcsProcess:
         env["TORCS_LAB_SCR_CONNECT_MS"] = str(spec.connect_ms)
         env["TORCS_LAB_SCR_CLIENT_PORT"] = str(spec.client_port)
         env["TORCS_LAB_PARENT_PID"] = str(os.getpid())
+        env["TORCS_LAB_OUTLINE_DIR"] = str(outline_dir())
+        env.pop("TORCS_LAB_RECORD", None)  # recorder mode is for built-in robots' races
         if "TORCS_LAB_SPIN_US" in env:
             env["TORCS_LAB_SCR_SPIN_US"] = str(spin_us())
         if spec.fuel is not None:

@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable, Sequence
 from operator import itemgetter
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -28,6 +28,11 @@ from torcs_lab.common.sensors import DEFAULT_ANGLES, N_RANGE_FINDERS, STATE_FIEL
 from torcs_lab.torcs.errors import ProtocolError, TorcsCrashed, TorcsTimeout
 
 N_VALUES = sum(STATE_SIZES.values())  # 79 numbers in a standard state message
+POSE_GROUP = "pose"
+"""The torcslab robot's extension of the state message, appended after the standard groups:
+``(pose x y z yaw)``, the car's world position (m) and heading (rad). Parsers here keep
+every group in the flat array and build observations from ``STATE_FIELDS`` only; any SCR
+client that picks groups by name ignores it (``TORCS_LAB_SCR_POSE=0`` leaves it out)."""
 
 IDENTIFIED = b"***identified***"
 SHUTDOWN = b"***shutdown***"
@@ -171,16 +176,33 @@ def layout_hash(groups: Sequence[tuple[str, int]]) -> int:
     return h
 
 
-_FAST = None
-_NATIVE = None
-_LOADED = False
+class Accelerators(NamedTuple):
+    """The compiled speed-ups that ``make robot`` builds (None where absent)."""
+
+    fast: Any
+    """The ``_scrfast`` extension module (``parse_obs``, ``format_action``)."""
+    native: Callable | None
+    """``scr_parse`` of ``libscrparse.so`` through ctypes."""
 
 
-def _accelerators() -> tuple[Any, Callable | None]:
-    global _FAST, _NATIVE, _LOADED
-    if not _LOADED:
-        _FAST, _NATIVE, _LOADED = _load_fast(), _load_native(), True
-    return _FAST, _NATIVE
+_LOADED: Accelerators | None = None
+
+
+def accelerators() -> Accelerators:
+    """The compiled speed-ups, loaded on first use; pure Python takes over without them."""
+    global _LOADED
+    if _LOADED is None:
+        _LOADED = Accelerators(_load_fast(), _load_native())
+    return _LOADED
+
+
+def fast_action_formatter() -> Callable[[float, float, float, int, float, int, int], bytes]:
+    """:func:`format_action` or its compiled twin (same bytes, about twice as fast).
+
+    Called as ``fmt(steer, accel, brake, gear, clutch, focus, meta)``, all positional.
+    """
+    fast = accelerators().fast
+    return fast.format_action if fast is not None else format_action
 
 
 class StateParser:
@@ -191,10 +213,20 @@ class StateParser:
     ``libscrparse.so`` (both built by ``make robot``) when present, else through a
     pure-Python path; a message whose layout differs is parsed generically again.
     Observation dicts list the fields in ``STATE_FIELDS`` order (``torcs_lab.common.sensors``).
+
+    ``on_layout(slices)`` (optional) is called with :meth:`slices` whenever a layout is
+    learnt (the first message, or one whose groups differ): a caller that keeps indices
+    into the flat array refreshes them there and pays nothing per message.
     """
 
-    def __init__(self, use_native: bool = True):
-        fast, native = _accelerators() if use_native else (None, None)
+    def __init__(
+        self,
+        use_native: bool = True,
+        *,
+        on_layout: Callable[[dict[str, slice]], None] | None = None,
+    ):
+        fast, native = accelerators() if use_native else (None, None)
+        self.on_layout = on_layout
         self._fast = fast
         self._native = native
         self._layout: list[tuple[str, int, int]] | None = None  # (name, start, stop)
@@ -211,6 +243,11 @@ class StateParser:
     def native(self) -> bool:
         """True when a compiled parser is in use."""
         return self._fast is not None or self._native is not None
+
+    @property
+    def layout(self) -> tuple[tuple[str, int, int], ...] | None:
+        """``(group, start, stop)`` of each group in server order; None before the first parse."""
+        return None if self._layout is None else tuple(self._layout)
 
     def _learn(self, groups: dict[str, list[float]]) -> None:
         missing = [f for f in STATE_FIELDS if f not in groups]
@@ -232,6 +269,8 @@ class StateParser:
             tuple(where[f][1] for f in STATE_FIELDS),
         )
         self._views = itemgetter(*(slice(*where[f]) for f in STATE_FIELDS))
+        if self.on_layout is not None:
+            self.on_layout(self.slices())
 
     def parse_obs(self, data: bytes) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """(flat, obs): all values in server order, and {field: float32 view of flat}."""

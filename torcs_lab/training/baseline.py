@@ -17,6 +17,12 @@ results file (``LOCALDIR/results/<race>/results-*.xml``: total time, best lap,
 laps, car, penalty time: the total is the laps plus the penalties), whose best
 lap is the one stored as ``best_lap_s`` (the log's fastest lap when the file has
 none, as after penalties). The log prints 0.01 s, the results file 0.001 s.
+
+Telemetry (``record=True``): the race gets a second driver, a torcslab car in recorder
+mode (``torcs_lab.torcs.telemetry``), which records the robot's car every robot tick
+(position, speed, commands, ...) and leaves the race before the green light; the robot's
+race is otherwise the same (same grid slot, same lap times to the millisecond). That race
+runs on the project's overlay folders (which hold the torcslab module).
 """
 
 from __future__ import annotations
@@ -68,6 +74,7 @@ class BaselineResult:
     damage: float
     wall_s: float
     extra: dict[str, Any] = field(default_factory=dict)
+    telemetry: Any = None  # the robot's drive (pandas, db.telemetry.COLUMNS) when recorded
 
 
 def _install() -> Any:
@@ -179,29 +186,30 @@ def parse_lap_log(text: str) -> list[float]:
     return times
 
 
-def parse_results(path: Path) -> dict[str, Any]:
-    """The one driver's rank entry of a TORCS results file (laps, time, best lap, car, ...)."""
+def parse_results(path: Path, module: str | None = None) -> dict[str, Any]:
+    """A driver's rank entry of a TORCS results file (laps, time, best lap, car, ...): the
+    first one, or the first of robot ``module`` (a recorded race also ranks the recorder)."""
     root = ET.parse(path).getroot()
     for rank in root.iter("section"):
         if rank.get("name") != "Rank":
             continue
-        entry = rank.find("section")
-        if entry is None:
-            break
-        vals: dict[str, Any] = {}
-        for a in entry:
-            name, val = a.get("name"), a.get("val")
-            if name is None or val is None:
-                continue
-            vals[name] = float(val) if a.tag == "attnum" else val
-        return vals
+        for entry in rank.findall("section"):
+            vals: dict[str, Any] = {}
+            for a in entry:
+                name, val = a.get("name"), a.get("val")
+                if name is None or val is None:
+                    continue
+                vals[name] = float(val) if a.tag == "attnum" else val
+            if module is None or vals.get("module") == module:
+                return vals
+        break
     raise BaselineError(f"{path}: no race ranking in the results file")
 
 
 def run_baseline(module: str, track: str, laps: int = 2, car: str | None = "car1-trb1", *,
                  swap_car: bool = True, idx: int | None = None,
                  timeout_s: float | None = None,
-                 keep_dir: Path | None = None) -> BaselineResult:
+                 keep_dir: Path | None = None, record: bool = False) -> BaselineResult:
     """Race built-in robot ``module`` alone on ``track`` for ``laps`` laps in console mode.
 
     ``car``: the car to drive (see ``choose_driver``; None = the robot's own car);
@@ -209,15 +217,17 @@ def run_baseline(module: str, track: str, laps: int = 2, car: str | None = "car1
     LOCALDIR (race file, results) under this folder instead of deleting it.
     With ``car=None`` and no ``idx``, drivers whose car the race engine refuses
     ("Bad Car category", e.g. olethros 0 in a rally car) are skipped for the next.
+    ``record``: also record the robot's drive (``result.telemetry``, see the module
+    docstring).
     """
     if car is not None or idx is not None:
         return _race(module, track, laps, car, swap_car=swap_car, idx=idx,
-                     timeout_s=timeout_s, keep_dir=keep_dir)
+                     timeout_s=timeout_s, keep_dir=keep_dir, record=record)
     err: BaselineError | None = None
     for d in robot_drivers(module):
         try:
             return _race(module, track, laps, None, idx=d.idx, timeout_s=timeout_s,
-                         keep_dir=keep_dir)
+                         keep_dir=keep_dir, record=record)
         except BaselineError as e:
             if "Bad Car category" not in str(e):
                 raise
@@ -228,10 +238,10 @@ def run_baseline(module: str, track: str, laps: int = 2, car: str | None = "car1
 
 def _race(module: str, track: str, laps: int, car: str | None, *, swap_car: bool = True,
           idx: int | None = None, timeout_s: float | None = None,
-          keep_dir: Path | None = None) -> BaselineResult:
+          keep_dir: Path | None = None, record: bool = False) -> BaselineResult:
     import time
 
-    from torcs_lab.torcs import install
+    from torcs_lab.torcs import install, launcher
     from torcs_lab.torcs.tracks import find_track
 
     if laps < 1:
@@ -252,19 +262,34 @@ def _race(module: str, track: str, laps: int, car: str | None, *, swap_car: bool
             swapped_robot_xml(torcs.data_dir / "drivers" / module / f"{module}.xml",
                               driver.idx, car))
     race = root / f"{RACE_NAME}.xml"
-    race.write_text(race_xml(info.name, info.category, module, driver.idx, laps))
     env = dict(os.environ)
+    env.pop("TORCS_LAB_RECORD", None)
+    lib_dir, data_dir = torcs.lib_dir, torcs.data_dir
+    recording = root / "recording.bin"
+    if record:
+        # the recorder is a torcslab car: the race runs on the overlay that holds it
+        overlay = install.ensure_overlay()  # TorcsNotInstalled: make robot
+        lib_dir, data_dir = overlay.lib_dir, overlay.data_dir
+        env["TORCS_LAB_RECORD"] = str(recording)
+        env["TORCS_LAB_OUTLINE_DIR"] = str(launcher.outline_dir())
+        env["TORCS_LAB_PARENT_PID"] = str(os.getpid())
+        race.write_text(race_file_xml(info.name, info.category, module, driver.idx, laps,
+                                      name=RACE_NAME,
+                                      description="torcs-lab built-in driver baseline",
+                                      extra_drivers=((install.MODULE, 0),)))
+    else:
+        race.write_text(race_xml(info.name, info.category, module, driver.idx, laps))
     lib = str(torcs.lib_dir / "lib")
     env["LD_LIBRARY_PATH"] = lib + (":" + env["LD_LIBRARY_PATH"]
                                     if env.get("LD_LIBRARY_PATH") else "")
-    cmd = [str(torcs.binary), "-l", f"{local}/", "-L", f"{torcs.lib_dir}/",
-           "-D", f"{torcs.data_dir}/", "-r", str(race)]
+    cmd = [str(torcs.binary), "-l", f"{local}/", "-L", f"{lib_dir}/",
+           "-D", f"{data_dir}/", "-r", str(race)]
     # Simulated time runs ~100x faster than the wall clock; the cap only catches a hang.
     timeout_s = timeout_s if timeout_s is not None else 60.0 + 10.0 * laps
     t0 = time.monotonic()
     try:
         # cwd = data folder: robots open some of their files by relative path.
-        proc = subprocess.run(cmd, cwd=torcs.data_dir, env=env, stdin=subprocess.DEVNULL,
+        proc = subprocess.run(cmd, cwd=data_dir, env=env, stdin=subprocess.DEVNULL,
                               capture_output=True, text=True, errors="replace",
                               timeout=timeout_s)
     except subprocess.TimeoutExpired as e:
@@ -278,7 +303,7 @@ def _race(module: str, track: str, laps: int, car: str | None, *, swap_car: bool
             tail = "\n".join(log.strip().splitlines()[-8:])
             raise BaselineError(f"{module} (idx {driver.idx}) on {track}: no results file "
                                 f"(torcs-bin exit {proc.returncode}); log tail:\n{tail}")
-        res = parse_results(results[-1])
+        res = parse_results(results[-1], module)
         lap_times = parse_lap_log(log)
         done = int(res.get("laps", len(lap_times)))
         lap_times = lap_times[:done]
@@ -291,6 +316,15 @@ def _race(module: str, track: str, laps: int, car: str | None, *, swap_car: bool
             raise BaselineError(f"{module} on {track}: lap log sums to {sum(lap_times):.2f} s "
                                 f"(+{penalty:.2f} s penalties) but the results file says "
                                 f"{float(total):.2f} s")
+        telemetry = None
+        if record:
+            from torcs_lab.torcs.telemetry import read_recording
+
+            try:
+                telemetry = read_recording(recording).frame()
+            except (OSError, ValueError) as e:
+                raise BaselineError(f"{module} on {track}: the recorder left no telemetry "
+                                    f"({e})") from None
         return BaselineResult(
             driver=module, idx=driver.idx, track=info.name,
             car=str(res.get("car") or (car if swapped else driver.car)),
@@ -298,7 +332,8 @@ def _race(module: str, track: str, laps: int, car: str | None, *, swap_car: bool
             best_lap_s=best, total_s=float(total) if total else None,
             damage=float(res.get("dammages", 0.0)), wall_s=wall,
             extra={"top_speed_kmh": res.get("top speed"), "driver_name": res.get("name"),
-                   "penalty_s": penalty})
+                   "penalty_s": penalty},
+            telemetry=telemetry)
     finally:
         if keep_dir is None:
             shutil.rmtree(root, ignore_errors=True)

@@ -1,4 +1,5 @@
-"""``torcs-lab bench train``: end-to-end training throughput on the real simulator.
+"""The measurement behind ``torcs-lab bench train``: end-to-end training throughput on the
+real simulator (the command lives in ``torcs_lab.cli.bench_cmds``).
 
 The baseline measured in the same call is the learner alone (the same agent's
 act + observe + update on random vectors, no simulator), so the ratio says what
@@ -14,19 +15,15 @@ warm-up does not flatter it. ``--runs K`` starts K such processes at once
 
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
-import os
-import platform
 import statistics
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import typer
-
-from torcs_lab.machine import cpu_model, load_1m
+from torcs_lab.machine import machine_info
 
 DEFAULT_STEPS = 3000
 DEFAULT_WARMUP = 200
@@ -111,28 +108,23 @@ def measure(steps: int, runs: int, warmup: int, track: str) -> dict[str, Any]:
             "episodes": [o["episodes"] for o in out]}
 
 
-def machine() -> dict[str, Any]:
-    import torch
-
-    return {"cpu": cpu_model(), "cores": os.cpu_count(), "python": platform.python_version(),
-            "torch": torch.__version__, "load_1min_before": round(load_1m(), 2)}
-
-
 def run_bench(steps: int, runs: int, repeats: int, warmup: int, track: str,
-              progress: bool = True) -> dict[str, Any]:
+              progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run the benchmark; returns the result dict (what ``--json`` prints).
+
+    ``progress(message)`` is told what is measured next.
+    """
+    say = progress or (lambda _msg: None)
     single, parallel, learner = [], [], []
     t0 = time.monotonic()
-    info = machine()
+    info = machine_info()
     for r in range(repeats):
-        if progress:
-            typer.echo(f"repeat {r + 1}/{repeats}: learner alone ...", err=True)
+        say(f"repeat {r + 1}/{repeats}: learner alone ...")
         learner.append(measure_learner(steps, warmup, track))
-        if progress:
-            typer.echo(f"repeat {r + 1}/{repeats}: 1 run ...", err=True)
+        say(f"repeat {r + 1}/{repeats}: 1 run ...")
         single.append(measure(steps, 1, warmup, track)["steps_per_s"])
         if runs > 1:
-            if progress:
-                typer.echo(f"repeat {r + 1}/{repeats}: {runs} runs in parallel ...", err=True)
+            say(f"repeat {r + 1}/{repeats}: {runs} runs in parallel ...")
             parallel.append(measure(steps, runs, warmup, track)["steps_per_s"])
     s_med = statistics.median(single)
     p_med = statistics.median(parallel) if parallel else None
@@ -154,56 +146,3 @@ def run_bench(steps: int, runs: int, repeats: int, warmup: int, track: str,
         "learner_samples": learner,
         "wall_s": time.monotonic() - t0,
     }
-
-
-def bench_train(
-    steps: int = typer.Option(DEFAULT_STEPS, "--steps", min=100,
-                              help="Steps per run measured after the warm-up."),
-    runs: int = typer.Option(2, "--runs", min=1,
-                             help="Runs in parallel for the parallel number (one core each)."),
-    repeats: int = typer.Option(3, "--repeats", min=1, help="Repeats; medians are reported."),
-    warmup: int = typer.Option(DEFAULT_WARMUP, "--warmup", min=32,
-                               help="Warm-up steps (no updates) before the measured steps."),
-    track: str = typer.Option("g-track-1", "--track", help="Track driven."),
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
-) -> None:
-    """End-to-end training steps/s on real TORCS: env + one update per step.
-
-    Paper networks (actor 300-400, critic 300-600), batch 32, one torch thread
-    per run; 1 run, then --runs runs in parallel (separate processes). Medians
-    over --repeats. Numbers on a shared machine are noisy: compare only with
-    a baseline measured in the same call.
-    """
-    from torcs_lab.torcs.tracks import UnknownTrackError, find_track
-
-    try:
-        find_track(track)
-    except UnknownTrackError as e:
-        raise typer.BadParameter(str(e), param_hint="--track") from None
-    res = run_bench(steps, runs, repeats, warmup, track, progress=not as_json)
-    if as_json:
-        typer.echo(json.dumps(res))
-        return
-    m, s = res["machine"], res["settings"]
-    typer.echo(f"machine: {m['cpu']}, {m['cores']} cores, python {m['python']}, "
-               f"torch {m['torch']}, load before {m['load_1min_before']}")
-    typer.echo(f"settings: {s['steps']} measured steps after {s['warmup']} warm-up steps, "
-               f"track {s['track']}, batch 32, actor 300-400, critic 300-600, 1 update/step, "
-               f"1 thread per run, {s['repeats']} repeats")
-    typer.echo(f"learner alone:  median {res['learner_only_steps_per_s']:8.1f} steps/s   "
-               "samples " + ", ".join(f"{x:.1f}" for x in res["learner_samples"])
-               + "   (act + observe + update, no simulator: the baseline)")
-    typer.echo(f"1 run:          median {res['steps_per_s']:8.1f} steps/s   samples "
-               + ", ".join(f"{x:.1f}" for x in res["single_samples"]))
-    typer.echo(f"ratio 1 run / learner alone: "
-               f"{res['steps_per_s'] / res['learner_only_steps_per_s']:.2f}x "
-               f"(simulator + trainer cost {res['loop_overhead_ms_per_step']:.2f} ms/step)")
-    if res["parallel_steps_per_s"] is not None:
-        typer.echo(f"{s['runs']} runs at once: median {res['parallel_steps_per_s']:8.1f} "
-                   "steps/s   samples " + ", ".join(f"{x:.1f}" for x in res["parallel_samples"]))
-        typer.echo(f"ratio parallel/single: {res['parallel_ratio']:.2f}x "
-                   f"(ideal {s['runs']}.00x)")
-
-
-def register(bench_app: typer.Typer) -> None:
-    bench_app.command("train")(bench_train)

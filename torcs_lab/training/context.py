@@ -12,7 +12,7 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from torcs_lab.common.records import EpisodeRecord
+from torcs_lab.common.records import EpisodeRecord, EvaluationRecord
 
 
 @dataclass
@@ -25,6 +25,7 @@ class LocalRunContext:
     episodes_file: Path | None = None
     stop_after_episodes: int | None = None
     episodes: list[EpisodeRecord] = field(default_factory=list)
+    evaluations: list[EvaluationRecord] = field(default_factory=list)
     last_progress: dict[str, object] = field(default_factory=dict)
     heartbeats: int = 0
     resumed_at: tuple[int, int] | None = None
@@ -39,8 +40,13 @@ class LocalRunContext:
                 self.stop_after_episodes:
             self._stop = True
 
+    def record_evaluations(self, evaluations: list[EvaluationRecord]) -> None:
+        self.evaluations.extend(evaluations)
+
     def resumed(self, next_episode: int, global_step: int) -> None:
         self.episodes = [e for e in self.episodes if e.index < next_episode]
+        self.evaluations = [e for e in self.evaluations
+                            if e.step is None or e.step <= global_step]
         self.resumed_at = (next_episode, global_step)
 
     def heartbeat(self) -> None:

@@ -42,6 +42,8 @@ class EvalResult:
     distance_m: float
     steps: int
     sim_time_s: float
+    telemetry: Any = None
+    """The drive's samples (pandas, ``torcs_lab.db.telemetry.COLUMNS``) when recorded."""
 
 
 def lap_time_cap_s(track: str) -> float:
@@ -57,8 +59,17 @@ def lap_time_cap_s(track: str) -> float:
 
 def drive(env: Any, policy: Callable[[Any], Any], builder: Any, track: str, laps: int, *,
           control_hz: float, keep_going: bool = False, seed: int = 0,
-          checkpoint: str = "") -> EvalResult:
-    """Drive ``policy`` (observation vector -> action) on ``track`` for ``laps`` laps."""
+          checkpoint: str = "", record: bool = False) -> EvalResult:
+    """Drive ``policy`` (observation vector -> action) on ``track`` for ``laps`` laps.
+
+    ``record``: keep the drive's telemetry (``EvalResult.telemetry``; positions need the
+    robot's ``pose`` extension, see ``torcs_lab.torcs.telemetry``).
+    """
+    recorder = None
+    if record:
+        from torcs_lab.torcs.telemetry import DriveRecorder
+
+        recorder = DriveRecorder(env)
     obs, info = env.reset(seed=seed, options={"track": track})
     # distRaced starts negative (the grid is behind the start line): distances count from here
     start = float(obs["distRaced"][0])
@@ -70,8 +81,12 @@ def drive(env: Any, policy: Callable[[Any], Any], builder: Any, track: str, laps
     last_on_road_dist = 0.0
     end = "time_cap"
     steps = 0
+    env_done = False
+    action: Any = None
     while steps < max_steps:
         action = policy(builder.build(obs))
+        if recorder is not None:
+            recorder.add(obs, action, info)
         obs, _, env_done, _, info = env.step(action)
         steps += 1
         dist = float(obs["distRaced"][0]) - start
@@ -102,6 +117,9 @@ def drive(env: Any, policy: Callable[[Any], Any], builder: Any, track: str, laps
         if env_done:
             end = str(info.get("termination") or "race_end")
             break
+    if recorder is not None and steps > 0 and end != "race_end" and not env_done:
+        # the state the drive ended in (e.g. just past the line: the lap is complete)
+        recorder.add(obs, action, info)
     distance = float(info.get("distance_raced", obs["distRaced"][0])) - start
     lap_times = [float(t) for t in (info.get("lap_times") or [])]
     record = EvaluationRecord(
@@ -119,20 +137,60 @@ def drive(env: Any, policy: Callable[[Any], Any], builder: Any, track: str, laps
         distance_m=distance,
         steps=steps,
         sim_time_s=float(info.get("sim_time", steps / control_hz)),
+        telemetry=None if recorder is None else recorder.frame(),
     )
+
+
+def run_checkpoint(checkpoint_dir: Path | None, which: str, *, run_uid: str | None,
+                   config_hash: str | None, run_name: str | None = None) -> Path:
+    """The agent file ``which`` (latest, best, previous or a path) of a run, checked to be
+    that run's before anything is driven: the run's uid and config hash recorded with it,
+    and its size and SHA-256. Raises ``CheckpointError`` with one line naming the file and
+    the way out (another checkpoint of the run)."""
+    from torcs_lab.training import checkpoints as ckpt
+
+    path = ckpt.resolve_checkpoint(checkpoint_dir, which)
+    try:
+        verify_checkpoint(path, run_uid=run_uid, config_hash=config_hash, run_name=run_name)
+    except ckpt.CheckpointDamaged as e:
+        raise ckpt.CheckpointDamaged(f"{e}; {ckpt.damaged_hint(path, which)}") from None
+    return path
+
+
+def verify_checkpoint(path: Path, *, run_uid: str | None, config_hash: str | None,
+                      run_name: str | None = None, device: str = "cpu") -> Any:
+    """Load the agent file ``path`` once it is checked against the run (see
+    ``checkpoints.load_agent_checked``); the agent."""
+    from torcs_lab.training import checkpoints as ckpt
+    from torcs_lab.training.trainer import load_agent
+
+    return ckpt.load_agent_checked(path, run_uid=run_uid, config_hash=config_hash,
+                                   run_name=run_name, loader=load_agent, device=device)
 
 
 def evaluate_checkpoint(config: RunConfig, checkpoint: Path, tracks: list[str], laps: int, *,
                         device: str = "cpu", keep_going: bool = False, env: Any = None,
-                        on_track_done: Callable[[EvalResult], None] | None = None
-                        ) -> list[EvalResult]:
-    """Load ``checkpoint`` and drive its deterministic policy on each of ``tracks``."""
+                        on_track_done: Callable[[EvalResult], None] | None = None,
+                        run_uid: str | None = None, config_hash: str | None = None,
+                        run_name: str | None = None, record: bool = False,
+                        agent: Any = None) -> list[EvalResult]:
+    """Load ``checkpoint`` and drive its deterministic policy on each of ``tracks``.
+
+    ``record``: keep each drive's telemetry (``EvalResult.telemetry``). ``agent``: an
+    agent already loaded (and checked) from ``checkpoint``; it is not loaded again.
+
+    The checkpoint is checked first (``verify_checkpoint``): one of another run
+    (``run_uid``) or written with another config (``config_hash``, default: that of
+    ``config``) is refused."""
     import torch
 
-    from torcs_lab.training.trainer import load_agent, make_env, make_observation_builder
+    from torcs_lab.training.trainer import make_env, make_observation_builder
 
     torch.set_num_threads(1)
-    agent = load_agent(checkpoint, device)
+    if agent is None:
+        agent = verify_checkpoint(checkpoint, run_uid=run_uid,
+                                  config_hash=config_hash or config.config_hash(),
+                                  run_name=run_name, device=device)
     builder = make_observation_builder(config)
     if env is None:
         env = make_env(config)
@@ -150,12 +208,12 @@ def evaluate_checkpoint(config: RunConfig, checkpoint: Path, tracks: list[str], 
             try:
                 r = drive(env, policy, builder, track, laps, control_hz=config.control_hz,
                           keep_going=keep_going, seed=config.seed + i,
-                          checkpoint=str(checkpoint))
+                          checkpoint=str(checkpoint), record=record)
             except retry_errors:
                 # a crashed or hung torcs-bin: the drive is deterministic, so once more
                 r = drive(env, policy, builder, track, laps, control_hz=config.control_hz,
                           keep_going=keep_going, seed=config.seed + i,
-                          checkpoint=str(checkpoint))
+                          checkpoint=str(checkpoint), record=record)
             results.append(r)
             if on_track_done is not None:
                 on_track_done(r)
@@ -166,8 +224,8 @@ def evaluate_checkpoint(config: RunConfig, checkpoint: Path, tracks: list[str], 
     return results
 
 
-def evaluation_figure(frame: Any, out: Path, metric: str = "distance_before_offroad_m",
-                      title: str | None = None) -> Path:
+def evaluation_plot(frame: Any, metric: str = "distance_before_offroad_m",
+                    title: str | None = None) -> Any:
     """Bar chart of ``metric`` per track, one bar per variant (mean over seeds/runs).
 
     ``frame``: rows of evaluations, oldest first, with at least ``run_id``, ``variant``,
@@ -178,15 +236,26 @@ def evaluation_figure(frame: Any, out: Path, metric: str = "distance_before_offr
 
     df = frame.groupby(["run_id", "track"], as_index=False).last()
     agg = df.groupby(["variant", "track"], as_index=False)[metric].mean()
+    # A car that never moved can have rolled back a few millimetres: that is 0 m, not a
+    # bar below zero; and the axis keeps a readable range when every bar is (near) zero.
+    agg[metric] = agg[metric].clip(lower=0.0)
     labels = {"distance_before_offroad_m": "distance before leaving the road (m)",
               "laps": "laps completed"}
-    plot = (p9.ggplot(agg, p9.aes("track", metric, fill="variant"))
+    floor = 100.0 if metric == "distance_before_offroad_m" else 1.0
+    return (p9.ggplot(agg, p9.aes("track", metric, fill="variant"))
             + p9.geom_col(position="dodge")
+            + p9.expand_limits(y=(0.0, floor))
             + p9.labs(x="track", y=labels.get(metric, metric), fill="variant",
                       title=title or "Deterministic evaluation")
             + p9.theme_bw()
             + p9.theme(axis_text_x=p9.element_text(rotation=30, ha="right"),
                        figure_size=(8, 4.5)))
+
+
+def evaluation_figure(frame: Any, out: Path, metric: str = "distance_before_offroad_m",
+                      title: str | None = None) -> Path:
+    """:func:`evaluation_plot` saved as ``out``."""
+    plot = evaluation_plot(frame, metric, title)
     out.parent.mkdir(parents=True, exist_ok=True)
     plot.save(out, dpi=120, verbose=False)
     return out

@@ -6,6 +6,14 @@ track axis, ``Vx`` the car's forward speed and ``trackPos`` its lateral position
 
     R = w_speed * Vx * cos(theta) - w_lat * |Vx * sin(theta)| - w_center * |Vx| * |trackPos|
 
+Beyond the paper, three optional terms (all off by default, so the paper's agent is
+unchanged): ``+ w_progress * V_track``, the speed along the track from the gain of
+``distRaced``, which rewards getting round the track wherever the car is across it (the
+paper's future work asks for a reward that lets the agent leave the centre line);
+``- w_offroad * |Vx|`` while ``|trackPos| > 1``; and a factor ``scale`` on the whole sum::
+
+    R' = scale * (R + w_progress * V_track - w_offroad * |Vx| * [|trackPos| > 1])
+
 The paper writes the first term as ``|Vx cos(theta)|``; we keep the sign so that
 driving backwards along the track is penalised, not rewarded (the two agree
 whenever the car moves forwards and ``|theta| < 90 deg``, which the default
@@ -24,21 +32,29 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from torcs_lab.common.config import Reward, scheduled_value
+from torcs_lab.common.config import Reward, RunConfig, scheduled_value
 
 KMH_PER_MS = 3.6
 
 
 @dataclass(frozen=True)
 class RewardWeights:
-    """The three weights of one episode (schedules already evaluated)."""
+    """The weights of one episode (schedules already evaluated)."""
 
     speed: float = 1.0
     lateral: float = 1.0
     center: float = 1.0
+    progress: float = 0.0
+    offroad: float = 0.0
+    scale: float = 1.0
 
     def as_dict(self) -> dict[str, float]:
-        return {"speed": self.speed, "lateral": self.lateral, "center": self.center}
+        """The paper's three weights, plus any extra term that is switched on."""
+        out = {"speed": self.speed, "lateral": self.lateral, "center": self.center}
+        for name, off in (("progress", 0.0), ("offroad", 0.0), ("scale", 1.0)):
+            if getattr(self, name) != off:
+                out[name] = getattr(self, name)
+        return out
 
 
 def weights_at(reward: Reward, episode: int) -> RewardWeights:
@@ -47,40 +63,67 @@ def weights_at(reward: Reward, episode: int) -> RewardWeights:
         speed=scheduled_value(reward.speed, episode),
         lateral=scheduled_value(reward.lateral, episode),
         center=scheduled_value(reward.center, episode),
+        progress=scheduled_value(reward.progress, episode),
+        offroad=scheduled_value(reward.offroad, episode),
+        scale=reward.scale,
     )
 
 
 def ganesh_reward(speed_x_kmh: float, angle_rad: float, track_pos: float,
-                  weights: RewardWeights, units: str = "kmh") -> float:
+                  weights: RewardWeights, units: str = "kmh",
+                  track_speed_kmh: float = 0.0) -> float:
     """One step's reward (the formula in the module docstring; its only home).
 
-    ``speed_x_kmh`` in km/h as SCR reports it, converted when ``units == "ms"``.
+    ``speed_x_kmh`` in km/h as SCR reports it, converted when ``units == "ms"``;
+    ``track_speed_kmh``: the speed along the track (for the ``progress`` term).
     """
     if units == "ms":
-        vx = speed_x_kmh / KMH_PER_MS
+        vx, vt = speed_x_kmh / KMH_PER_MS, track_speed_kmh / KMH_PER_MS
     elif units == "kmh":
-        vx = speed_x_kmh
+        vx, vt = speed_x_kmh, track_speed_kmh
     else:
         raise ValueError(f"reward units {units!r}: allowed are 'kmh' and 'ms'")
-    return (weights.speed * vx * math.cos(angle_rad)
-            - weights.lateral * abs(vx * math.sin(angle_rad))
-            - weights.center * abs(vx) * abs(track_pos))
+    r = (weights.speed * vx * math.cos(angle_rad)
+         - weights.lateral * abs(vx * math.sin(angle_rad))
+         - weights.center * abs(vx) * abs(track_pos))
+    if weights.progress:
+        r += weights.progress * vt
+    if weights.offroad and abs(track_pos) > 1.0:
+        r -= weights.offroad * abs(vx)
+    return r * weights.scale
 
 
 class GaneshReward:
     """The reward bound to one episode's weights; called with an SCR observation dict.
 
-    Reads ``speedX`` (km/h), ``angle`` (rad) and ``trackPos`` from the observation.
+    Reads ``speedX`` (km/h), ``angle`` (rad) and ``trackPos`` from the observation, and
+    for the ``progress`` term ``distRaced`` (m): its gain since the previous call over
+    one control step of ``1 / control_hz`` s (0 on the first call of an episode).
     """
 
-    __slots__ = ("weights", "units")
+    __slots__ = ("weights", "units", "_kmh_per_m", "_last_dist")
 
-    def __init__(self, weights: RewardWeights, units: str = "kmh") -> None:
+    def __init__(self, weights: RewardWeights, units: str = "kmh",
+                 control_hz: float = 50.0) -> None:
         if units not in ("kmh", "ms"):
             raise ValueError(f"reward units {units!r}: allowed are 'kmh' and 'ms'")
         self.weights, self.units = weights, units
+        self._kmh_per_m = control_hz * KMH_PER_MS  # metres per step -> km/h
+        self._last_dist: float | None = None
 
     def __call__(self, obs: Mapping[str, np.ndarray]) -> float:
         # Plain floats: math on 1-element numpy arrays costs microseconds per op.
+        vt = 0.0
+        if self.weights.progress:
+            dist = float(obs["distRaced"][0])
+            if self._last_dist is not None:
+                vt = (dist - self._last_dist) * self._kmh_per_m
+            self._last_dist = dist
         return ganesh_reward(float(obs["speedX"][0]), float(obs["angle"][0]),
-                             float(obs["trackPos"][0]), self.weights, self.units)
+                             float(obs["trackPos"][0]), self.weights, self.units, vt)
+
+
+def episode_reward(config: RunConfig, episode: int) -> GaneshReward:
+    """The reward function of (0-based) ``episode`` of a run."""
+    return GaneshReward(weights_at(config.reward, episode), config.reward.units,
+                        config.control_hz)

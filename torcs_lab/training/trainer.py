@@ -11,15 +11,25 @@ One run = the run's resolved ``RunConfig`` + a ``DDPGAgent`` + a ``TorcsEnv``:
 - the reward of Ganesh et al. with the episode's scheduled weights
   (``torcs_lab.training.reward``) is computed here from the SCR observation;
 - one gradient update per environment step (the agent returns ``None`` during
-  its warm-up);
-- checkpoints every ``config.checkpoint_every`` episodes, at the end and when
-  stopped (``torcs_lab.training.checkpoints``).
+  its warm-up), run while TORCS simulates the step when the env splits ``step``
+  into ``send_action`` / ``receive`` (``TorcsEnv`` does): that update sees the
+  transitions up to the previous step, not the one being simulated;
+- checkpoints every ``config.checkpoint_every`` episodes (counted from episode 0,
+  so an interrupted run checkpoints on the same episodes as an uninterrupted one), at
+  the end and when stopped (``torcs_lab.training.checkpoints``);
+- a stop mid-episode forgets that episode: the agent returns to its snapshot of the
+  episode's start (``DDPGAgent.snapshot``/``rollback``) and that is what the stop
+  checkpoint holds, so stop + resume gives the uninterrupted run's episodes bit for bit;
+- a resume loads ``latest``, else (damaged) ``previous`` with a warning; a checkpoint of
+  another run (``ctx.run_uid``) or config is refused.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import time
+import warnings
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -32,7 +42,8 @@ from torcs_lab.common.config import RunConfig
 from torcs_lab.common.control import ACTION_HIGH, ACTION_LOW, OUTPUT_ACTIVATIONS
 from torcs_lab.common.records import EpisodeRecord, RunContext
 from torcs_lab.training import checkpoints as ckpt
-from torcs_lab.training.reward import GaneshReward, weights_at
+from torcs_lab.training.periodic import PeriodicEvaluator
+from torcs_lab.training.reward import episode_reward
 from torcs_lab.training.termination import (
     ENV_ERROR,
     RACE_END,
@@ -147,35 +158,84 @@ class DDPGTrainer:
     def _restore(self, config: RunConfig, ctx: RunContext, obs_dim: int,
                  device: str) -> tuple[Any, ckpt.TrainerState, np.random.Generator]:
         rng = track_rng(config.seed)
-        latest = ckpt.agent_path(ctx.checkpoint_dir, ckpt.LATEST)
-        if ctx.resume and latest.is_file():
-            state = ckpt.load_state(ctx.checkpoint_dir, ckpt.LATEST)
-            if state.config_hash and state.config_hash != config.config_hash():
-                raise ValueError(
-                    f"cannot resume from {latest}: it was written with config "
-                    f"{state.config_hash}, this run's config is {config.config_hash()}")
-            agent = load_agent(latest, device)
-            if state.track_rng:
-                rng.bit_generator.state = state.track_rng
-            ctx.resumed(state.episode, state.global_step)
-            return agent, state, rng
-        if ctx.resume:  # asked to resume, nothing saved yet: start over, drop stale episodes
+        uid = _run_uid(ctx)
+        fresh = ckpt.TrainerState(config_hash=config.config_hash(), run_uid=uid)
+        if not ctx.resume:
+            return make_agent(config, obs_dim, device), fresh, rng
+        found = self._resumable(config, ctx, device, uid)
+        if found is None:  # nothing saved yet: start over, drop stale episodes
             ctx.resumed(0, 0)
-        agent = make_agent(config, obs_dim, device)
-        return agent, ckpt.TrainerState(config_hash=config.config_hash()), rng
+            return make_agent(config, obs_dim, device), fresh, rng
+        agent, state = found
+        state.run_uid = state.run_uid or uid
+        if state.track_rng:
+            rng.bit_generator.state = state.track_rng
+        ctx.resumed(state.episode, state.global_step)
+        return agent, state, rng
+
+    @staticmethod
+    def _resumable(config: RunConfig, ctx: RunContext, device: str,
+                   uid: str) -> tuple[Any, ckpt.TrainerState] | None:
+        """The newest good checkpoint of the run: ``latest``, else ``previous`` (with a
+        warning); None (with a warning) when the folder has neither. A checkpoint of
+        another run or config is refused; only damaged ones left is an error."""
+        cdir = ctx.checkpoint_dir
+        name = f"run{ctx.run_id}" if getattr(ctx, "run_id", 0) else None
+        problems: list[tuple[str, ckpt.CheckpointError]] = []
+        for which in (ckpt.LATEST, ckpt.PREVIOUS):
+            try:
+                agent, state = ckpt.read_checkpoint(
+                    cdir, which, run_uid=uid or None, config_hash=config.config_hash(),
+                    run_name=name, loader=load_agent, device=device)
+            except ckpt.CheckpointMismatch as e:
+                raise ckpt.CheckpointMismatch(f"cannot resume: {e}") from None
+            except ckpt.CheckpointError as e:
+                problems.append((which, e))
+                continue
+            if problems:
+                _warn(ctx, f"{problems[0][1]}; resuming from the previous checkpoint "
+                      f"{ckpt.agent_path(cdir, which)} (episode {state.episode}, step "
+                      f"{state.global_step}) instead")
+            if uid and not state.run_uid:
+                _warn(ctx, f"checkpoint {ckpt.agent_path(cdir, which)} was written before "
+                      "checkpoints recorded their run's id: checked by config hash only")
+            return agent, state
+        damaged = [e for _w, e in problems if isinstance(e, ckpt.CheckpointDamaged)]
+        if damaged:
+            raise ckpt.CheckpointDamaged(
+                f"cannot resume: {damaged[0]}, and no good checkpoint is left in {cdir}; "
+                "run it again without --resume to start it over")
+        _warn(ctx, f"no checkpoint to resume from in {cdir}: starting over from episode 0")
+        return None
 
     def _checkpoint(self, agent: Any, state: ckpt.TrainerState, rng: np.random.Generator,
-                    ctx: RunContext) -> None:
-        ctx.checkpoint_dir.mkdir(parents=True, exist_ok=True)
+                    ctx: RunContext, *, regular: bool = True) -> None:
+        """Write ``latest`` (the old one becomes ``previous``). ``regular`` checkpoints (every
+        ``checkpoint_every`` episodes and at the run's end) also consider ``best``; the
+        extra one written when a run is stopped does not, so that a stopped and resumed
+        run keeps the same ``best`` as an uninterrupted one."""
+        if getattr(ctx, "lost", False):
+            return  # the run was taken over by another worker: the folder is theirs now
         state.track_rng = rng.bit_generator.state
+        state.run_uid = state.run_uid or _run_uid(ctx)
         smoothed = _mean(state.recent_returns)
-        if smoothed is not None and (state.best_smoothed_return is None
-                                     or smoothed > state.best_smoothed_return):
+        if regular and smoothed is not None and (state.best_smoothed_return is None
+                                                 or smoothed > state.best_smoothed_return):
             state.best_smoothed_return = smoothed
-            ckpt.save_agent(agent, ctx.checkpoint_dir, ckpt.BEST, include_replay=False)
-            ckpt.save_state(ctx.checkpoint_dir, ckpt.BEST, state)
-        ckpt.save_agent(agent, ctx.checkpoint_dir, ckpt.LATEST, include_replay=True)
-        ckpt.save_state(ctx.checkpoint_dir, ckpt.LATEST, state)
+            ckpt.write_checkpoint(ctx.checkpoint_dir, ckpt.BEST, agent, state.copy(),
+                                  include_replay=False)
+        ckpt.write_checkpoint(ctx.checkpoint_dir, ckpt.LATEST, agent, state,
+                              include_replay=True, keep_previous=True)
+
+    @staticmethod
+    def _snapshot(agent: Any, state: ckpt.TrainerState, rng: np.random.Generator,
+                  recent: deque[float], rows_ahead: int) -> dict[str, Any]:
+        """The run's state at an episode start, to return to if it is stopped mid-episode
+        (see ``DDPGAgent.snapshot``)."""
+        take = getattr(agent, "snapshot", None)
+        return {"agent": take(rows_ahead) if callable(take) else None,
+                "state": state.copy(), "rng": copy.deepcopy(rng.bit_generator.state),
+                "recent": list(recent)}
 
     # ------------------------------------------------------------------ loop
 
@@ -194,22 +254,26 @@ class DDPGTrainer:
 
         env = self.env_factory(config)
         monitor = TerminationMonitor(config.termination)
+        evaluator = PeriodicEvaluator(config, self.env_factory)
+        evaluator.start(state.global_step)
         recent: deque[float] = deque(state.recent_returns, maxlen=SMOOTHING_WINDOW)
         env_errors, fatal_errors = _env_errors()
         bar = _ProgressBar(config.steps, state.global_step) if self.show_progress else None
         stopped = False
         consecutive_errors = 0
-        since_ckpt = 0
         stats.loop_start = time.monotonic()
         rate_t, rate_step = stats.loop_start, state.global_step
         steps_per_s = 0.0
         try:
             while state.global_step < config.steps and not stopped:
                 k = state.episode
-                track = config.tracks[int(rng.integers(len(config.tracks)))]
                 limit = config.episode.limit(k)
-                weights = weights_at(config.reward, k)
-                reward_fn = GaneshReward(weights, config.reward.units)
+                # where to return to if the run is stopped mid-episode: the checkpoint
+                # then is this episode's start, so a resume replays it exactly
+                start = self._snapshot(agent, state, rng, recent, limit)
+                track = config.tracks[int(rng.integers(len(config.tracks)))]
+                reward_fn = episode_reward(config, k)
+                weights = reward_fn.weights
                 t0 = time.monotonic()
                 first_step = state.global_step
                 ep_return = 0.0
@@ -225,9 +289,17 @@ class DDPGTrainer:
                     x = builder.build(obs)
                     monitor.reset()
                     agent.episode_start()
+                    # overlap: send the action, update while the simulator runs the step,
+                    # then read its observation (that update cannot see this step yet)
+                    split = hasattr(env, "send_action") and hasattr(env, "receive")
                     while True:
                         action = agent.act(x, explore=True)
-                        obs, _, env_done, _, info = env.step(action)
+                        if split:
+                            env.send_action(action)
+                            learned = agent.update()
+                            obs, _, env_done, _, info = env.receive()
+                        else:
+                            obs, _, env_done, _, info = env.step(action)
                         r = reward_fn(obs)
                         x2 = builder.build(obs)
                         n += 1
@@ -246,7 +318,9 @@ class DDPGTrainer:
                         elif n % STOP_POLL_EVERY == 0 and ctx.should_stop():
                             truncated, reason, stopped = True, STOPPED, True
                         agent.observe(x, action, r, x2, terminated, truncated)
-                        if agent.update() is not None and not stats.learn_start:
+                        if not split:
+                            learned = agent.update()
+                        if learned is not None and not stats.learn_start:
                             stats.learn_start = time.monotonic()
                             stats.learn_start_step = stats.steps + n
                         x = x2
@@ -271,9 +345,23 @@ class DDPGTrainer:
                             f"TORCS failed in {MAX_ENV_ERRORS} consecutive episodes "
                             f"(last on track {track!r}): {exc}") from exc
                     reason = ENV_ERROR
+                    first = (str(exc).splitlines() or [type(exc).__name__])[0]
+                    _warn(ctx, f"TORCS failed in episode {k} on {track} after {n} steps "
+                          f"({first}); " + ("drawing the episode again" if n == 0 else
+                                            "the episode ends as env_error and training "
+                                            "goes on with a fresh TORCS"))
                     if n == 0:
                         continue  # reset failed: nothing happened, draw the episode again
                 stats.loop_end = time.monotonic()
+                if reason == STOPPED and start["agent"] is not None:
+                    # stopped mid-episode: forget the partial episode (not recorded), so
+                    # that the stop checkpoint is this episode's start (bitwise resume)
+                    agent.rollback(start["agent"])
+                    state = start["state"]
+                    rng.bit_generator.state = start["rng"]
+                    recent = deque(start["recent"], maxlen=SMOOTHING_WINDOW)
+                    self._progress(ctx, bar, state, config, track, recent, steps_per_s)
+                    break
                 record = EpisodeRecord(
                     index=k,
                     global_step=first_step,
@@ -298,15 +386,18 @@ class DDPGTrainer:
                 stats.steps += n
                 self._progress(ctx, bar, state, config, track, recent, steps_per_s,
                                last_return=record.episode_return)
-                since_ckpt += 1
-                if since_ckpt >= config.checkpoint_every:
+                if evaluator.due(state.global_step):
+                    ctx.record_evaluations(evaluator.run(agent, builder, state.global_step))
+                if state.episode % config.checkpoint_every == 0:  # counted from episode 0
                     self._checkpoint(agent, state, rng, ctx)
-                    since_ckpt = 0
                 if not stopped and ctx.should_stop():
                     stopped = True
             state.finished = state.global_step >= config.steps
+            if state.finished and evaluator.enabled and evaluator.last_step != state.global_step:
+                # the final policy, on the same tracks: the last point of the curve
+                ctx.record_evaluations(evaluator.run(agent, builder, state.global_step))
             stats.updates = int(getattr(agent, "updates", 0))
-            self._checkpoint(agent, state, rng, ctx)
+            self._checkpoint(agent, state, rng, ctx, regular=state.finished)
         finally:
             if bar is not None:
                 bar.close()
@@ -354,6 +445,21 @@ class _ProgressBar:
 
     def close(self) -> None:
         self._progress.stop()
+
+
+def _run_uid(ctx: RunContext) -> str:
+    """The run's ``runs.uid`` (the runner's context has it; standalone contexts do not)."""
+    return str(getattr(ctx, "run_uid", "") or "")
+
+
+def _warn(ctx: RunContext, message: str) -> None:
+    """A one-line warning for the user: through the runner (``ctx.warn``) or Python's
+    warnings for standalone contexts."""
+    warn = getattr(ctx, "warn", None)
+    if callable(warn):
+        warn(message)
+    else:
+        warnings.warn(message, RuntimeWarning, stacklevel=3)
 
 
 def _mean(values: Any) -> float | None:

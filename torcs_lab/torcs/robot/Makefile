@@ -4,7 +4,8 @@
 #
 # The top-level Makefile passes the cached headers and $(TORCS_LAB_CACHE)/robot.
 # Besides the module it writes torcslab.build: which headers and library folder
-# the module was built against (torcs-lab doctor compares it with the install).
+# the module was built against and a `source=<sha256>  <file>` line per source file and
+# this Makefile (torcs-lab doctor compares them with the install and the sources).
 
 INCLUDE ?= $(HOME)/.cache/torcs-lab/headers/include
 OUT ?= build
@@ -12,8 +13,8 @@ TORCS_LIB ?= /usr/lib/x86_64-linux-gnu/torcs/lib
 CXX ?= g++
 CC ?= gcc
 CXXFLAGS ?= -O2 -g0 -fPIC -Wall -Wextra -Wno-unused-parameter -std=c++17
-SRCS := torcslab.cpp geometry.cpp
-HDRS := geometry.h
+SRCS := torcslab.cpp geometry.cpp telemetry.cpp
+HDRS := geometry.h telemetry.h
 
 .PHONY: all clean
 
@@ -45,7 +46,8 @@ $(OUT)/torcslab.so: $(SRCS) $(HDRS) Makefile
 	@mv $@.tmp $@
 	@{ echo "headers=$$(cat $(INCLUDE)/.source 2>/dev/null || echo unknown)"; \
 	   echo "include=$(INCLUDE)"; echo "torcs_lib=$(TORCS_LIB)"; \
-	   echo "compiler=$$($(CXX) -dumpfullversion -dumpversion 2>/dev/null)"; } > $(OUT)/torcslab.build
+	   echo "compiler=$$($(CXX) -dumpfullversion -dumpversion 2>/dev/null)"; \
+	   sha256sum $(SRCS) $(HDRS) Makefile | sed 's/^/source=/'; } > $(OUT)/torcslab.build
 	@echo "robot: built $@"
 
 clean:

@@ -18,6 +18,14 @@
 //   TORCS_LAB_SCR_VERBOSE      1: log the protocol to stderr
 //   TORCS_LAB_SCR_PROFILE      1: print time per step spent on sensors / waiting at the end
 //   TORCS_LAB_SCR_EXHAUSTIVE   1: range finders test every segment (reference for tests)
+//   TORCS_LAB_SCR_POSE         0: leave out the (pose x y z yaw) extension group; 1
+//   TORCS_LAB_OUTLINE_DIR      write the track's outline (<dir>/<track>.json) once per track
+//   TORCS_LAB_RECORD           recorder mode: drive nothing, record the other robots' cars
+//                              into this file and leave the race (see telemetry.h)
+//
+// The state message is the SCR championship's, with one group appended: (pose x y z
+// yaw), the car's world position (m) and heading (rad). SCR clients pick the groups
+// they know by name and ignore it; TORCS_LAB_SCR_POSE=0 leaves it out.
 //
 // When the action wait times out the robot sends "***timeout***" and ends the
 // process: repeating a stale action would silently desynchronise the client. At
@@ -47,6 +55,7 @@
 #include <track.h>
 
 #include "geometry.h"
+#include "telemetry.h"
 
 namespace tlab {
 extern long g_visited;
@@ -95,6 +104,9 @@ bool g_profile = false;
 int g_spin_us = 0;
 bool g_focus_always = false;
 int g_client_port = 0;  // accept datagrams only from this local port (0: any)
+bool g_pose = true;     // append the (pose x y z yaw) group
+const char* g_outline_dir = nullptr;
+const char* g_record = nullptr;  // recorder mode: the recording file
 double g_fmt_s = 0.0, g_wait_s = 0.0, g_cast_s = 0.0;
 long g_fmt_n = 0;
 
@@ -128,6 +140,10 @@ void readConfig() {
     g_spin_us = envInt("TORCS_LAB_SCR_SPIN_US", 0);
     g_client_port = envInt("TORCS_LAB_SCR_CLIENT_PORT", 0);
     g_focus_always = envInt("TORCS_LAB_SCR_FOCUS_ALWAYS", 0) != 0;
+    g_pose = envInt("TORCS_LAB_SCR_POSE", 1) != 0;
+    g_outline_dir = getenv("TORCS_LAB_OUTLINE_DIR");
+    g_record = getenv("TORCS_LAB_RECORD");
+    if (g_record != nullptr && *g_record == '\0') g_record = nullptr;
     const char* fuel = getenv("TORCS_LAB_SCR_FUEL");
     g_fuel = (fuel != nullptr && *fuel != '\0') ? atof(fuel) : -1.0;
     const int parent = envInt("TORCS_LAB_PARENT_PID", 0);
@@ -427,6 +443,11 @@ int formatState(Bot& b, tCarElt* car, tSituation* s, char* out) {
     if (usable) b.next_focus = s->currentTime + 1.0;
     for (int i = 0; i < kFocus; ++i) foc[i] = usable ? castFrom(car, f - 2 + i) : -1.0;
     p = putGroup(p, "focus", foc, kFocus);
+    if (g_pose) {
+        // The extension: world position and heading, for track maps and telemetry.
+        const double pose[4] = {car->_pos_X, car->_pos_Y, car->_pos_Z, car->_yaw};
+        p = putGroup(p, "pose", pose, 4);
+    }
     *p++ = '\0';
     return static_cast<int>(p - out);
 }
@@ -448,6 +469,9 @@ void newTrack(int index, tTrack* track, void* carHandle, void** carParmHandle, t
     g_track = track;
     if (!g_geom.built()) g_geom.build(track);
     g_geom.exhaustive = envInt("TORCS_LAB_SCR_EXHAUSTIVE", 0) != 0;
+    if (g_outline_dir != nullptr && *g_outline_dir != '\0' && !tlab::writeOutline(track, g_outline_dir))
+        fprintf(stderr, "torcslab: could not write the outline of %s into %s\n",
+                track->internalname ? track->internalname : "?", g_outline_dir);
     if (g_profile) fprintf(stderr, "torcslab: track %s, %d segments, %.1f m\n", track->name, track->nseg, track->length);
     *carParmHandle = nullptr;
     // Fuel through the car setup: a full tank keeps fuel from ending an episode.
@@ -469,6 +493,7 @@ void newRace(int index, tCarElt* car, tSituation* s) {
     b.ticks = 0;
     b.next_focus = 0.0;
     b.act = Action();
+    if (g_record != nullptr) return;  // recorder: no client, no socket
     b.sock = socket(AF_INET, SOCK_DGRAM, 0);
     if (b.sock < 0) {
         perror("torcslab: socket");
@@ -492,6 +517,10 @@ void drive(int index, tCarElt* car, tSituation* s) {
     Bot& b = g_bots[index];
     b.car = car;
     b.situation = s;
+    if (g_record != nullptr) {
+        tlab::recorderDrive(car, s, g_record, kModule);
+        return;
+    }
     // Countdown calls: the car is held by the race engine; the client never sees them.
     if ((s->_raceState & RM_RACE_PRESTART) || s->currentTime < 0.0) {
         Action idle;
@@ -542,6 +571,7 @@ void shutdown(int index) {
                 "%.1f segments per ray, 19 range finders %.2f us\n", g_fmt_n,
                 1e6 * g_fmt_s / g_fmt_n, 1e6 * g_wait_s / g_fmt_n,
                 tlab::g_visited / (24.0 * g_fmt_n), 1e6 * g_cast_s / g_fmt_n);
+    if (g_record != nullptr) tlab::recorderClose();
     sendShutdown(b, terminationReason(b.car, b.situation));
     if (b.sock >= 0) close(b.sock);
     b.sock = -1;
@@ -561,6 +591,7 @@ int initFuncPt(int index, void* pt) {
 
 // If the race engine exits without calling shutdown, still tell the client.
 __attribute__((destructor)) void atUnload() {
+    tlab::recorderClose();
     for (Bot& b : g_bots) {
         if (b.connected && !b.shutdown_sent && b.sock >= 0)
             sendShutdown(b, terminationReason(b.car, b.situation));

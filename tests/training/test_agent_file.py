@@ -1,0 +1,73 @@
+"""Agent files (the actor and how it observes, in one small file) and driving them on
+the real TORCS without a database."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from torcs_lab.common.config import RunConfig
+from torcs_lab.training import checkpoints as ckpt
+from torcs_lab.training.agent_file import AgentFileError, drive_agent, export_agent, load_driver
+from torcs_lab.training.context import LocalRunContext
+from torcs_lab.training.trainer import DDPGTrainer, make_observation_builder
+
+pytestmark = pytest.mark.torcs
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[RunConfig, Path]:
+    cfg = RunConfig.model_validate({
+        "tracks": ["g-track-1"], "steps": 300, "seed": 1, "sensors": {"mask": "odd"},
+        "episode": {"max_steps": 150},
+        "agent": {"warmup_steps": 50, "batch_size": 16, "buffer_size": 1000}})
+    d = tmp_path_factory.mktemp("run")
+    DDPGTrainer(device="cpu").train(cfg, LocalRunContext(checkpoint_dir=d))
+    return cfg, ckpt.agent_path(d, ckpt.LATEST)
+
+
+def test_export_is_small_and_drives_like_the_checkpoint(torcs_robot: None, trained,  # type: ignore[no-untyped-def]
+                                                        tmp_path: Path) -> None:
+    from torcs_lab.agent import DDPGAgent
+
+    cfg, checkpoint = trained
+    out = export_agent(checkpoint, cfg, tmp_path / "odd.agent.pt", source="test run")
+    assert out.stat().st_size < checkpoint.stat().st_size / 2
+    assert out.stat().st_size < 3_000_000  # the paper's actor: ~130k weights
+    driver = load_driver(out)
+    assert driver.meta.sensors["mask"] == "odd" and driver.builder.dim == 15
+    agent = DDPGAgent.load(checkpoint)
+    x = np.random.default_rng(0).standard_normal(15).astype(np.float32)
+    np.testing.assert_array_equal(driver.act(x), agent.act(x, explore=False))
+    # a checkpoint drives too when the run's config says how it observes
+    assert load_driver(checkpoint, cfg).builder.dim == make_observation_builder(cfg).dim
+    report = drive_agent(driver, "g-track-2", 1, builtin=("berniw", 53.4))
+    assert report.track == "g-track-2" and report.distance_m >= 0 and report.agent == "test run"
+    assert report.builtin_ratio is None or report.builtin_ratio > 0
+    assert report.end in ("laps_done", "off_road", "turned", "stalled", "time_cap", "race_end")
+
+
+def test_unreadable_files_say_why(trained, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    _, checkpoint = trained
+    with pytest.raises(AgentFileError, match="run checkpoint"):
+        load_driver(checkpoint)
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"\x00not a torch file")
+    with pytest.raises(AgentFileError, match="not readable"):
+        load_driver(bad)
+    with pytest.raises(AgentFileError, match="no such file"):
+        load_driver(tmp_path / "missing.pt")
+
+
+def test_yardstick_races_once_then_reads_the_cache(torcs_install: None, tmp_path: Path,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    from torcs_lab.training import yardstick
+
+    monkeypatch.setenv("TORCS_LAB_CACHE", str(tmp_path))
+    best = yardstick.best_builtin_lap("g-track-1", "car1-trb1", robots=("berniw",))
+    assert best is not None and best[0] == "berniw" and 30 < best[1] < 70
+    monkeypatch.setattr("torcs_lab.training.baseline.run_baseline",
+                        lambda *a, **k: pytest.fail("raced again instead of the cache"))
+    assert yardstick.best_builtin_lap("g-track-1", "car1-trb1", robots=("berniw",)) == best

@@ -1,0 +1,334 @@
+"""``torcs-lab runs``, ``show``, ``compare``, ``report`` and ``export``: reading results.
+
+The summaries and figures come from ``torcs_lab.plots``; which experiment draws which
+figure and which runs it lacks is ``torcs_lab.plots.selection``'s call. These commands
+only print. plotnine is imported only where a figure is drawn.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+from typing import Any, Literal
+
+import typer
+
+from torcs_lab.cli.options import (
+    RunStatus,
+    console,
+    db_option,
+    experiments_option,
+    fail,
+    fmt,
+    load_experiments_file,
+    metres,
+    open_db,
+    run_argument,
+    run_id,
+    warn,
+    when,
+)
+from torcs_lab.plots.specs import FIGURES, ExportFormat, XAxis
+
+Figure = Literal[tuple(FIGURES)]  # type: ignore[valid-type]  # the choice 3|4|5|6|7
+LAST_HELP = "Episodes in the 'mean of last N' return."
+WINDOW_HELP = "Rolling-mean window in episodes."
+
+
+def _table(title: str, columns: list[str]) -> Any:
+    from rich.table import Table
+
+    t = Table(title=title)
+    for c in columns:
+        t.add_column(c, overflow="fold")
+    return t
+
+
+def runs_cmd(
+    experiment: str = typer.Option(
+        None, "--experiment", "-e", metavar="NAME", help="Only this experiment."
+    ),
+    status: RunStatus | None = typer.Option(None, "--status", "-s", help="Only this status."),
+    db: str = db_option(),
+) -> None:
+    """List runs: status, progress, episodes, last return."""
+    from torcs_lab.db import episodes_frame, list_runs
+    from torcs_lab.experiments.queue import display_status
+
+    engine = open_db(db, write=False)
+    runs = list_runs(engine, experiment=experiment, status=status)
+    ep = episodes_frame(engine, [r.id for r in runs])
+    notes = any(r.note for r in runs)
+    cols = ["run", "experiment", "variant", "seed", "status", "steps", "episodes",
+            "last return", "config"]
+    t = _table("runs", cols + (["note"] if notes else []))
+    style = {"done": "green", "failed": "red", "running": "cyan", "cancelled": "yellow",
+             "stale": "magenta"}
+    for r in runs:
+        e = ep[ep.run_id == r.id]
+        # "stale": marked running, but its worker is gone (`run --resume` continues it)
+        shown = display_status(r.status, r.worker_id, r.started, r.heartbeat)
+        st = style.get(shown, "white")
+        t.add_row(
+            r.name,
+            r.experiment,
+            r.variant,
+            str(r.seed),
+            f"[{st}]{shown}[/{st}]",
+            f"{r.steps_done:,}/{r.steps:,}",
+            str(len(e)),
+            fmt(float(e.episode_return.iloc[-1]) if len(e) else None),
+            r.config_hash[:8],
+            *([r.note or ""] if notes else []),
+        )
+    console.print(t)
+    if not runs:
+        console.print("no runs" + (" matching the filters" if experiment or status else ""))
+
+
+def show_cmd(
+    run: str = run_argument(),
+    last: int = typer.Option(20, "--last", min=1, help=LAST_HELP),
+    db: str = db_option(),
+) -> None:
+    """A run's resolved config, summary and a sparkline of its episode returns."""
+    from torcs_lab.db import RunNotFoundError
+    from torcs_lab.plots.report import sparkline, summarize_run
+
+    engine = open_db(db, write=False)
+    try:
+        s = summarize_run(engine, run_id(run), last_n=last)
+    except RunNotFoundError as e:
+        raise fail(str(e)) from e
+    i = s.info
+    console.print(
+        f"[bold]{i.name}[/bold]  {i.experiment} / {i.variant} / seed {i.seed}  "
+        f"status [bold]{i.status}[/bold]  config {i.config_hash}"
+    )
+    if i.note:
+        console.print(f"note: {i.note}")
+    console.print(
+        f"created {when(i.created)}  started {when(i.started)}  "
+        f"finished {when(i.finished)}  host {i.host or '-'}  "
+        f"worker {i.worker_id or '-'}  attempts {i.attempts}"
+    )
+    console.print(
+        f"git {i.git_commit or '-'}{' (dirty)' if i.git_dirty else ''}  "
+        f"checkpoints {i.checkpoint_dir or '-'}"
+    )
+    console.print(
+        f"steps {s.steps:,}/{i.steps:,}  episodes {s.episodes}  final return "
+        f"{fmt(s.final_return)}  best {fmt(s.best_return)}  mean of last "
+        f"{s.last_n} {fmt(s.mean_last)}  wall {s.wall_s:,.0f} s"
+    )
+    for track, lap in s.best_laps.items():
+        ratio = s.baseline_ratio.get(track)
+        extra = f" ({ratio[1]:.2f}x {ratio[0]})" if ratio else ""
+        console.print(f"best lap {track}: {lap:.2f} s{extra}")
+    if s.returns:
+        console.print(f"returns  {sparkline(s.returns)}")
+    if i.error:
+        console.print(f"[red]error:[/red] {i.error}", highlight=False)
+    console.print("[bold]resolved config[/bold]")
+    console.print_json(json.dumps(i.config.model_dump(mode="json")))
+
+
+def _distinct_runs(refs: list[str]) -> list[int]:
+    """The run ids of ``refs`` in order, each once (a repeat is noted); at least two."""
+    ids = [run_id(r) for r in refs]
+    distinct = list(dict.fromkeys(ids))
+    repeated = sorted({i for i in ids if ids.count(i) > 1})
+    if repeated:
+        console.print(
+            "note: " + ", ".join(f"run{i}" for i in repeated) + " given more than once; "
+            "each run is compared once"
+        )
+    if len(distinct) < 2:
+        only = f"run{distinct[0]}" if distinct else "RUN"
+        raise fail(f"compare needs two different runs; for one run use `torcs-lab show {only}`")
+    return distinct
+
+
+def compare_cmd(
+    runs: list[str] = typer.Argument(
+        ...,
+        metavar="RUN",
+        help="Two or more different runs, e.g. run3 run4 (a run named twice counts once).",
+        show_default=False,
+    ),
+    last: int = typer.Option(20, "--last", min=1, help=LAST_HELP),
+    threshold: float = typer.Option(
+        None,
+        "--threshold",
+        help="Report the steps at which the rolling-mean return first reaches this value.",
+    ),
+    window: int = typer.Option(20, "--window", min=1, help=WINDOW_HELP),
+    x: XAxis = typer.Option("steps", "--x", help="x axis of the overlay plot."),
+    out: Path = typer.Option(
+        None,
+        "--out",
+        metavar="STEM",
+        help="Overlay plot file stem (default results/figures/compare-<runs>).",
+    ),
+    db: str = db_option(),
+) -> None:
+    """Compare two or more runs side by side, and write an overlay plot of their returns.
+
+    A run named more than once is compared once (with a note); fewer than two different
+    runs is an error (`torcs-lab show RUN` shows one run).
+    """
+    from torcs_lab.db import RunNotFoundError
+    from torcs_lab.plots.figures import compare_data, figures_dir, write_figure
+    from torcs_lab.plots.report import summarize_run
+
+    ids = _distinct_runs(runs)
+    engine = open_db(db, write=False)
+    try:
+        sums = [
+            summarize_run(engine, i, last_n=last, threshold=threshold, window=window) for i in ids
+        ]
+    except RunNotFoundError as e:
+        raise fail(str(e)) from e
+    t = _table("compare", [
+        "run", "experiment/variant", "seed", "status", "episodes", "steps", "final", "best",
+        f"mean last {last}", "steps to " + (fmt(threshold) if threshold is not None else
+                                            "threshold"), "best laps", "wall s",
+    ])
+    for s in sums:
+        laps = []
+        for track, lap in s.best_laps.items():
+            ratio = s.baseline_ratio.get(track)
+            laps.append(f"{track} {lap:.2f}s" + (f" ({ratio[1]:.2f}x robot)" if ratio else ""))
+        t.add_row(
+            s.info.name,
+            f"{s.info.experiment}/{s.info.variant}",
+            str(s.info.seed),
+            s.info.status,
+            str(s.episodes),
+            f"{s.steps:,}",
+            fmt(s.final_return),
+            fmt(s.best_return),
+            fmt(s.mean_last),
+            "-" if s.steps_to_threshold is None else f"{s.steps_to_threshold:,}",
+            "\n".join(laps) or "-",
+            f"{s.wall_s:,.0f}",
+        )
+    console.print(t)
+    fd = compare_data(engine, ids, x=x, window=window)
+    if fd.raw.empty:
+        console.print("no episodes yet: no overlay plot")
+        return
+    stem = out or figures_dir() / ("compare-" + "-".join(f"run{i}" for i in ids))
+    paths = write_figure(fd, stem.name, stem.parent)
+    console.print("overlay: " + ", ".join(str(p) for p in paths))
+
+
+def _print_evaluations(engine: Any, run_ids: list[int], stem: str) -> None:
+    """The evaluations table of the runs behind figure ``stem``."""
+    from torcs_lab.db import evaluations_frame
+
+    ev = evaluations_frame(engine, run_ids)
+    if ev.empty:
+        console.print(f"{stem}: no evaluations recorded (torcs-lab evaluate RUN)")
+        return
+    t = _table(f"{stem}: evaluations", ["run", "variant", "seed", "track", "laps",
+                                        "m before off-road", "best lap s", "off-road",
+                                        "damage", "checkpoint"])
+    for r in ev.itertuples():
+        t.add_row(
+            f"run{r.run_id}",
+            r.variant,
+            str(r.seed),
+            r.track,
+            str(r.laps),
+            metres(r.distance_before_offroad_m),
+            fmt(r.best_lap_s, ".2f"),
+            str(r.offroad_count),
+            f"{r.damage:.0f}",
+            Path(r.checkpoint).name,
+        )
+    console.print(t)
+
+
+def report_cmd(
+    figure: Figure | None = typer.Option(None, "--figure", "-f", help="The paper's figure."),
+    all_: bool = typer.Option(False, "--all", help="Every figure of the paper (3-7)."),
+    experiment: str = typer.Option(
+        None,
+        "--experiment",
+        "-e",
+        metavar="NAME",
+        help="The figure of any experiment (e.g. quickstart).",
+    ),
+    x: XAxis = typer.Option("steps", "--x", help="x axis."),
+    window: int = typer.Option(20, "--window", min=1, help=WINDOW_HELP),
+    out_dir: Path = typer.Option(
+        None, "--out-dir", metavar="DIR", help="Where PNG/PDF go (default results/figures)."
+    ),
+    experiments: Path = experiments_option(),
+    db: str = db_option(),
+) -> None:
+    """Draw figures (PNG + PDF) from the results, and print the runs' evaluation tables.
+
+    Give exactly one of --figure, --all or --experiment. The experiments file's
+    `figure = N` decides which experiment draws figure N. A figure whose experiment lacks
+    runs says which (a warning here, a note in the figure).
+    """
+    from torcs_lab.plots.report import figure_for
+    from torcs_lab.plots.selection import select_figures
+
+    if sum([figure is not None, all_, experiment is not None]) != 1:
+        raise fail("give exactly one of --figure N, --all, --experiment EXP")
+    outlines = None
+    if experiments.exists():
+        outlines = load_experiments_file(experiments, check_tracks=False).outlines()
+    targets = select_figures(outlines, figure=figure, all_figures=all_, experiment=experiment)
+    engine = open_db(db, write=False)
+    failures = 0
+    for target in targets:
+        if outlines is not None and target.outline is None:
+            warn(f"{experiments} has no experiment {target.experiment!r}; "
+                 "cannot tell which runs are missing")
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                rep = figure_for(engine, target.experiment, outline=target.outline,
+                                 figure=target.figure, x=x, window=window, out_dir=out_dir)
+        except ValueError as ex:
+            warn(str(ex))
+            failures += 1
+            continue
+        for m in rep.data.missing:
+            warn(f"{rep.stem}: missing run {m}")
+        console.print(f"{rep.stem}: " + ", ".join(str(p) for p in rep.paths))
+        _print_evaluations(engine, rep.run_ids, rep.stem)
+    if failures == len(targets):
+        raise typer.Exit(1)
+
+
+def export_cmd(
+    run: str = run_argument(),
+    format: ExportFormat = typer.Option("csv", "--format", help="File format."),
+    out: Path = typer.Option(
+        None, "--out", metavar="FILE", help="Output file (default results/exports/<run>.<format>)."
+    ),
+    db: str = db_option(),
+) -> None:
+    """Export a run's episodes (one row each) as CSV or Parquet."""
+    from torcs_lab.db import RunNotFoundError
+    from torcs_lab.plots.report import export_run
+
+    try:
+        path = export_run(open_db(db, write=False), run_id(run), format, out)
+    except RunNotFoundError as e:
+        raise fail(str(e)) from e
+    console.print(f"wrote {path}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("runs")(runs_cmd)
+    app.command("show")(show_cmd)
+    app.command("compare")(compare_cmd)
+    app.command("report")(report_cmd)
+    app.command("export")(export_cmd)
