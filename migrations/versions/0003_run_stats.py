@@ -21,7 +21,7 @@ down_revision = "0002"
 branch_labels = None
 depends_on = None
 
-SMOOTHING_EPISODES = 20  # torcs_lab.common.config.SMOOTHING_EPISODES when this was written
+SMOOTHING_EPISODES = 20  # torcs_lab.common.summaries.SMOOTHING_EPISODES when this was written
 
 def _columns() -> list[sa.Column]:
     return [

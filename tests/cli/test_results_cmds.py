@@ -35,13 +35,15 @@ def filled(workdir: Path) -> Path:
 def test_runs_table(filled: Path) -> None:
     t = table(invoke("runs").stdout, "runs")
     assert t.columns == ["run", "experiment", "variant", "seed", "status", "steps", "episodes",
-                         "last return", "config"]
+                         "last return", "smoothed (20)", "config"]
     assert t.column("run") == ["run1", "run2", "run3", "run4"]
     assert t.column("variant") == ["one-track", "one-track", "five-tracks", "five-tracks"]
     assert t.column("seed") == ["0", "1", "0", "1"]
     assert set(t.column("status")) == {"done"} and set(t.column("steps")) == {"4,000/4,000"}
     assert set(t.column("episodes")) == {str(EPISODES)}
     assert t.row(run="run2")["last return"] == f"{fake_return(1, EPISODES - 1):,.1f}"
+    last20 = [fake_return(1, i) for i in range(EPISODES)][-20:]
+    assert t.row(run="run2")["smoothed (20)"] == f"{sum(last20) / len(last20):,.1f}"
     hashes = {r.name: r.config_hash[:8] for r in db.list_runs(db.open_engine())}
     assert dict(zip(t.column("run"), t.column("config"), strict=True)) == hashes
     only = table(invoke("runs", "-e", "single-vs-multi-track", "-s", "done").stdout, "runs")
@@ -59,7 +61,7 @@ def test_show(filled: Path) -> None:
                         f"config {info.config_hash}")
     returns = [fake_return(0, i) for i in range(EPISODES)]
     assert (f"steps 4,000/4,000  episodes {EPISODES}  final return {returns[-1]:,.1f}  "
-            f"best {max(returns):,.1f}  mean of last 4 {sum(returns[-4:]) / 4:,.1f}") in out
+            f"best {max(returns):,.1f}  smoothed (last 4) {sum(returns[-4:]) / 4:,.1f}") in out
     # odd episodes complete a lap of 90.0 - 0.1 * index s; inferno's lap is 60 s
     assert "best lap g-track-1: 89.30 s (1.49x inferno)" in lines
     spark = next(line for line in lines if line.startswith("returns  "))

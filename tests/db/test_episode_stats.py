@@ -11,8 +11,9 @@ import pytest
 from sqlalchemy import select
 
 from torcs_lab import db
-from torcs_lab.common.config import SMOOTHING_EPISODES, RunConfig
+from torcs_lab.common.config import RunConfig
 from torcs_lab.common.records import EpisodeRecord
+from torcs_lab.common.summaries import SMOOTHING_EPISODES
 from torcs_lab.db.models import Experiment, Run
 
 REPO = Path(__file__).parents[2]

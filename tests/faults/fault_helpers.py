@@ -220,14 +220,16 @@ def error_line(res: subprocess.CompletedProcess[str], *needles: str) -> str:
 
 
 def kill_mid_episode(lab: Lab, proc: subprocess.Popen[str], sig: signal.Signals,
-                     after: int = 3) -> Any:
-    """Once ``after`` episodes are recorded, send ``sig`` a moment into the next episode;
-    the episodes recorded before it."""
+                     after: int = 3) -> tuple[Any, str]:
+    """Once ``after`` episodes are recorded, send ``sig`` a moment into the next episode
+    and wait for the process to end: (the episodes recorded before the signal, its
+    output). (After a SIGKILL nothing more can be recorded, so they are read then.)"""
     wait_for(lambda: episode_count(lab.url) >= after, what=f"{after} episodes")
     time.sleep(0.12)  # an episode of 100 steps takes about 0.3 s here
-    before = episodes(lab.url)
+    before = None if sig == signal.SIGKILL else episodes(lab.url)
     proc.send_signal(sig)
-    return before
+    out, err = proc.communicate(timeout=120)
+    return (episodes(lab.url) if before is None else before), out + err
 
 
 def free_tcp_port() -> int:

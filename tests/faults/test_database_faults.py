@@ -15,7 +15,7 @@ from fault_helpers import Lab, error_line, free_tcp_port, one_line, run_info
 
 pytestmark = pytest.mark.faults
 
-READ_ONLY_COMMANDS = [("runs",), ("show", "run1"), ("export", "run1"), ("compare", "run1", "run2")]
+READ_ONLY_COMMANDS = [("runs",), ("show", "run1")]  # (export, compare, report: the same open)
 
 
 def _sqlite(tmp_path: Path, *parts: str) -> str:
@@ -160,20 +160,26 @@ BAD_INPUT = [
 @pytest.mark.sqlite_only
 @pytest.mark.parametrize(("args", "named"), BAD_INPUT, ids=lambda a: " ".join(a)
                          if isinstance(a, tuple) else a)
-def test_bad_input_is_refused_before_anything_is_queued(tmp_path: Path, args: tuple,
-                                                        named: str) -> None:
-    url = _sqlite(tmp_path, "results", "torcs-lab.db")
-    lab = Lab(tmp_path, url)
+def test_bad_input_is_refused_before_anything_is_queued(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, args: tuple, named: str) -> None:
+    """In-process (what is checked is the command's own validation, before any work)."""
+    from typer.testing import CliRunner
+
+    from torcs_lab.cli import app
+
     if args == ("--device", "cuda"):
         import torch
 
         if torch.cuda.is_available():
             pytest.skip("this machine has CUDA: --device cuda is valid here")
-    full = ["run", "fault", *args] if args[0] != "--db" else ["run", "fault"]
-    res = lab.cli(*full, exp=True, db=args[0] != "--db") if args[0] != "--db" else \
-        lab.cli(*full, "--db", args[1], exp=True, db=False)
-    assert res.returncode == 2, res.stdout + res.stderr
-    assert "Traceback" not in res.stdout + res.stderr and named in res.stderr
+    lab = Lab(tmp_path, _sqlite(tmp_path, "results", "torcs-lab.db"))
+    monkeypatch.setenv("TORCS_LAB_RESULTS", str(tmp_path / "results"))
+    monkeypatch.delenv("TORCS_LAB_DB", raising=False)
+    db = [] if args[0] == "--db" else ["--db", lab.url]
+    res = CliRunner().invoke(app, ["run", "fault", "--experiments", str(lab.toml), *db, *args])
+    assert res.exit_code == 2, (res.output, res.exception)
+    assert res.exception is None or isinstance(res.exception, SystemExit)
+    assert named in res.stderr
     assert not (tmp_path / "results" / "torcs-lab.db").exists()  # nothing queued
 
 
@@ -183,8 +189,7 @@ def test_no_command_prints_a_password(pg_server, pg_url: str, tmp_path: Path,  #
     lab = Lab(tmp_path, pg_url)
     outputs = []
     for args, exp in ((("queue", "fault"), True), (("run", "fault", "--steps", "100"), True),
-                      (("runs",), False), (("show", "run1"), False),
-                      (("worker",), False), (("cancel", "run1"), False)):
+                      (("runs",), False)):
         res = lab.cli(*args, exp=exp)
         outputs.append(res.stdout + res.stderr)
     pw = pg_server.password

@@ -47,9 +47,8 @@ def _checkpoint_state(lab: Lab, name: str = "latest") -> dict:
 def _interrupted(lab: Lab, sig: signal.Signals = signal.SIGINT, after: int = 3):  # noqa: ANN202
     """Start the run, signal it mid-episode; (episodes before, the process's output)."""
     proc = lab.start_run()
-    before = kill_mid_episode(lab, proc, sig, after=after)
-    out, err = proc.communicate(timeout=120)
-    return before, proc.returncode, out + err
+    before, out = kill_mid_episode(lab, proc, sig, after=after)
+    return before, proc.returncode, out
 
 
 # --------------------------------------------------------------------------- kill -9
@@ -73,7 +72,9 @@ def test_kill_9_mid_episode_then_resume_continues_at_once(lab: Lab, reference: l
     one_line(out, "resuming from its checkpoint at episode", f"episode {ckpt_episode},")
     info = run_info(lab.url)
     claimed = info.started.replace(tzinfo=UTC).timestamp()
-    assert claimed - t0 < 10, "the resumed run was claimed within seconds of the command"
+    # within seconds of the command (a loaded machine included), not after the 120 s
+    # heartbeat timeout
+    assert claimed - t0 < 20, "the resumed run was claimed within seconds of the command"
     assert info.attempts == 2
     after = assert_done_with_budget(lab.url)
     assert_kept(before, after, ckpt_episode)  # up to the checkpoint: the very same rows
@@ -116,19 +117,35 @@ def _started(pid: int) -> int:
     return int(stat[stat.rindex(")") + 2:].split()[19])
 
 
+def _state(pid: int) -> str:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return "gone"
+    return stat[stat.rindex(")") + 2:].split()[0]
+
+
 def _break_torcs(lab: Lab, sig: signal.Signals) -> tuple:
-    """Send ``sig`` to the torcs-bin driving the current episode: the older one (the
-    next race is launched ahead, when the current one starts, and idles until its reset).
-    """
+    """Freeze the torcs-bin driving the current episode, then (SIGKILL) kill it. It is the
+    older one: the next race is launched ahead, when the current one starts, and idles
+    until its reset. Frozen first so that a race ending just then (killed by the env at
+    its episode's end) is noticed and another one picked."""
     proc = lab.start_run()
     wait_for(lambda: episode_count(lab.url) >= 2, what="two episodes")
     time.sleep(0.1)
     before = episodes(lab.url)
-    bins = wait_for(lab.torcs_bins, what="the run's torcs-bin")
-    os.kill(min(bins, key=_started), sig)
-    with open("/tmp/fault_debug.log", "a") as f:
-        f.write(f"{sig} {[(b, _started(b)) for b in bins]} -> {min(bins, key=_started)} "
-                f"eps={episode_count(lab.url)}\n")
+    for _ in range(5):
+        bins = wait_for(lab.torcs_bins, what="the run's torcs-bin")
+        pid = min(bins, key=_started)
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(0.3)
+        if _state(pid) == "T":
+            break
+        before = episodes(lab.url)
+    else:
+        raise AssertionError("could not freeze the race of the current episode")
+    if sig != signal.SIGSTOP:
+        os.kill(pid, sig)
     out, err = proc.communicate(timeout=180)
     return before, proc.returncode, out + err
 

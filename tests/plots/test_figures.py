@@ -12,7 +12,8 @@ from torcs_lab.experiments.loader import load_experiments
 from torcs_lab.experiments.queue import queue_runs
 from torcs_lab.experiments.runner import run_worker
 from torcs_lab.plots.figures import figure_data, write_figure
-from torcs_lab.plots.report import figure_for, sparkline
+from torcs_lab.plots.report import figure_for
+from torcs_lab.plots.summary import sparkline
 
 STANDIN = f"{Path(__file__).parents[1] / 'experiments' / 'standin_trainer.py'}:StandInTrainer"
 

@@ -99,29 +99,30 @@ def update_products(obs_dim: int, action_dim: int, actor_hidden: Sequence[int],
             fwd(B, ch[k], c_in[k], ch[k], f"{net} layer {k} forward")
         fwd(B, 1, ch[-1], 1, f"{net} output forward")
 
-    def critic_bwd(weight_grads: bool) -> None:
+    def critic_bwd(weight_grads: bool) -> None:  # per layer: input grad, then weight grad
         tag = "critic" if weight_grads else "critic (actor step)"
+        igrad(ch[-1], 1, ch[-1], f"{tag} output input grad")
         if weight_grads:
             wgrad(1, ch[-1], ch[-1], f"{tag} output weight grad")
-        igrad(ch[-1], 1, ch[-1], f"{tag} output input grad")
         for k in range(len(ch) - 1, 0, -1):
-            if weight_grads:
-                wgrad(ch[k], c_in[k], c_in[k], f"{tag} layer {k} weight grad")
             if k >= 2:
                 igrad(c_in[k], ch[k], c_in[k], f"{tag} layer {k} input grad")
             elif weight_grads:
                 igrad(h1, ch[1], wc, f"{tag} layer 1 grad of h1")
-                wgrad(h1, obs_dim, obs_dim, f"{tag} layer 0 weight grad")
             else:
                 igrad(A, ch[1], wc, f"{tag} layer 1 grad of the action (dQ/da)")
+                return
+            if weight_grads:
+                wgrad(ch[k], c_in[k], c_in[k], f"{tag} layer {k} weight grad")
+        wgrad(h1, obs_dim, obs_dim, f"{tag} layer 0 weight grad")
 
     def actor_bwd() -> None:
-        wgrad(A, ah[-1], ah[-1], "actor output weight grad")
         igrad(ah[-1], A, ah[-1], "actor output input grad")
+        wgrad(A, ah[-1], ah[-1], "actor output weight grad")
         for li in range(len(ah) - 1, -1, -1):
-            wgrad(ah[li], a_in[li], a_in[li], f"actor layer {li} weight grad")
             if li > 0:
                 igrad(a_in[li], ah[li], a_in[li], f"actor layer {li} input grad")
+            wgrad(ah[li], a_in[li], a_in[li], f"actor layer {li} weight grad")
 
     actor_fwd("target actor")
     critic_fwd("target critic")

@@ -29,11 +29,13 @@ from torcs_lab.cli.options import (
     warn,
     when,
 )
+from torcs_lab.common.summaries import SMOOTHING_EPISODES
 from torcs_lab.plots.specs import FIGURES, ExportFormat, XAxis
 
 Figure = Literal[tuple(FIGURES)]  # type: ignore[valid-type]  # the choice 3|4|5|6|7
-LAST_HELP = "Episodes in the 'mean of last N' return."
+LAST_HELP = "Episodes in the smoothed return (the mean return of the last N episodes)."
 WINDOW_HELP = "Rolling-mean window in episodes."
+SMOOTHED = SMOOTHING_EPISODES
 
 
 def _table(title: str, columns: list[str]) -> Any:
@@ -52,21 +54,23 @@ def runs_cmd(
     status: RunStatus | None = typer.Option(None, "--status", "-s", help="Only this status."),
     db: str = db_option(),
 ) -> None:
-    """List runs: status, progress, episodes, last return."""
-    from torcs_lab.db import episodes_frame, list_runs
+    """List runs: status, progress, episodes, last and smoothed return.
+
+    The smoothed return is the mean return of the run's last 20 episodes, as everywhere
+    in torcs-lab. Reads the runs table only: as fast at a million episodes as at ten.
+    """
+    from torcs_lab.db import list_runs
     from torcs_lab.experiments.queue import display_status
 
     engine = open_db(db, write=False)
     runs = list_runs(engine, experiment=experiment, status=status)
-    ep = episodes_frame(engine, [r.id for r in runs])
     notes = any(r.note for r in runs)
     cols = ["run", "experiment", "variant", "seed", "status", "steps", "episodes",
-            "last return", "config"]
+            "last return", f"smoothed ({SMOOTHED})", "config"]
     t = _table("runs", cols + (["note"] if notes else []))
     style = {"done": "green", "failed": "red", "running": "cyan", "cancelled": "yellow",
              "stale": "magenta"}
     for r in runs:
-        e = ep[ep.run_id == r.id]
         # "stale": marked running, but its worker is gone (`run --resume` continues it)
         shown = display_status(r.status, r.worker_id, r.started, r.heartbeat)
         st = style.get(shown, "white")
@@ -77,8 +81,9 @@ def runs_cmd(
             str(r.seed),
             f"[{st}]{shown}[/{st}]",
             f"{r.steps_done:,}/{r.steps:,}",
-            str(len(e)),
-            fmt(float(e.episode_return.iloc[-1]) if len(e) else None),
+            str(r.n_episodes),
+            fmt(r.last_return),
+            fmt(r.smoothed_return),
             r.config_hash[:8],
             *([r.note or ""] if notes else []),
         )
@@ -89,12 +94,15 @@ def runs_cmd(
 
 def show_cmd(
     run: str = run_argument(),
-    last: int = typer.Option(20, "--last", min=1, help=LAST_HELP),
+    last: int = typer.Option(SMOOTHED, "--last", min=1, help=LAST_HELP),
     db: str = db_option(),
 ) -> None:
-    """A run's resolved config, summary and a sparkline of its episode returns."""
+    """A run's resolved config, summary, evaluations and a sparkline of its episode returns.
+
+    Reads the run's row and a few aggregates, not its episodes: instant at any size.
+    """
     from torcs_lab.db import RunNotFoundError
-    from torcs_lab.plots.report import sparkline, summarize_run
+    from torcs_lab.plots.summary import sparkline, summarize_run
 
     engine = open_db(db, write=False)
     try:
@@ -119,8 +127,8 @@ def show_cmd(
     )
     console.print(
         f"steps {s.steps:,}/{i.steps:,}  episodes {s.episodes}  final return "
-        f"{fmt(s.final_return)}  best {fmt(s.best_return)}  mean of last "
-        f"{s.last_n} {fmt(s.mean_last)}  wall {s.wall_s:,.0f} s"
+        f"{fmt(s.final_return)}  best {fmt(s.best_return)}  smoothed (last "
+        f"{s.last_n}) {fmt(s.smoothed_return)}  wall {s.wall_s:,.0f} s"
     )
     for track, lap in s.best_laps.items():
         ratio = s.baseline_ratio.get(track)
@@ -128,10 +136,32 @@ def show_cmd(
         console.print(f"best lap {track}: {lap:.2f} s{extra}")
     if s.returns:
         console.print(f"returns  {sparkline(s.returns)}")
+    _print_periodic_evaluations(engine, i)
     if i.error:
         console.print(f"[red]error:[/red] {i.error}", highlight=False)
     console.print("[bold]resolved config[/bold]")
     console.print_json(json.dumps(i.config.model_dump(mode="json")))
+
+
+def _print_periodic_evaluations(engine: Any, info: Any) -> None:
+    """One line per evaluation point: tracks lapped and metres before leaving the road."""
+    from torcs_lab.db import evaluations_of
+
+    evals = [e for e in evaluations_of(engine, info.id) if e.step is not None]
+    if not evals:
+        return
+    held, train = set(info.config.eval_tracks), set(info.config.tracks)
+    console.print("[bold]evaluations during training[/bold] (deterministic policy, "
+                  f"{info.config.eval_laps} lap(s) per track)")
+    for step in sorted({e.step for e in evals}):
+        parts = []
+        for name, tracks in (("held-out", held), ("training", train)):
+            at = [e for e in evals if e.step == step and e.track in tracks]
+            if at:
+                lapped = sum(e.laps >= 1 for e in at)
+                mean_m = sum(e.distance_before_offroad_m for e in at) / len(at)
+                parts.append(f"{name} {lapped}/{len(at)} lapped, {metres(mean_m)} m")
+        console.print(f"  step {step:>9,}: " + "; ".join(parts))
 
 
 def _distinct_runs(refs: list[str]) -> list[int]:
@@ -157,13 +187,13 @@ def compare_cmd(
         help="Two or more different runs, e.g. run3 run4 (a run named twice counts once).",
         show_default=False,
     ),
-    last: int = typer.Option(20, "--last", min=1, help=LAST_HELP),
+    last: int = typer.Option(SMOOTHED, "--last", min=1, help=LAST_HELP),
     threshold: float = typer.Option(
         None,
         "--threshold",
         help="Report the steps at which the rolling-mean return first reaches this value.",
     ),
-    window: int = typer.Option(20, "--window", min=1, help=WINDOW_HELP),
+    window: int = typer.Option(SMOOTHED, "--window", min=1, help=WINDOW_HELP),
     x: XAxis = typer.Option("steps", "--x", help="x axis of the overlay plot."),
     out: Path = typer.Option(
         None,
@@ -180,7 +210,7 @@ def compare_cmd(
     """
     from torcs_lab.db import RunNotFoundError
     from torcs_lab.plots.figures import compare_data, figures_dir, write_figure
-    from torcs_lab.plots.report import summarize_run
+    from torcs_lab.plots.summary import summarize_run
 
     ids = _distinct_runs(runs)
     engine = open_db(db, write=False)
@@ -192,7 +222,7 @@ def compare_cmd(
         raise fail(str(e)) from e
     t = _table("compare", [
         "run", "experiment/variant", "seed", "status", "episodes", "steps", "final", "best",
-        f"mean last {last}", "steps to " + (fmt(threshold) if threshold is not None else
+        f"smoothed ({last})", "steps to " + (fmt(threshold) if threshold is not None else
                                             "threshold"), "best laps", "wall s",
     ])
     for s in sums:
@@ -209,7 +239,7 @@ def compare_cmd(
             f"{s.steps:,}",
             fmt(s.final_return),
             fmt(s.best_return),
-            fmt(s.mean_last),
+            fmt(s.smoothed_return),
             "-" if s.steps_to_threshold is None else f"{s.steps_to_threshold:,}",
             "\n".join(laps) or "-",
             f"{s.wall_s:,.0f}",
@@ -262,7 +292,7 @@ def report_cmd(
         help="The figure of any experiment (e.g. quickstart).",
     ),
     x: XAxis = typer.Option("steps", "--x", help="x axis."),
-    window: int = typer.Option(20, "--window", min=1, help=WINDOW_HELP),
+    window: int = typer.Option(SMOOTHED, "--window", min=1, help=WINDOW_HELP),
     out_dir: Path = typer.Option(
         None, "--out-dir", metavar="DIR", help="Where PNG/PDF go (default results/figures)."
     ),

@@ -33,11 +33,6 @@ from torcs_lab.common.sensors import (
     select_sensors,
 )
 
-SMOOTHING_EPISODES = 20
-"""The smoothed return of a run is the mean return of its last this many episodes: in the
-progress bar, ``runs``, ``show``, ``compare``, the figures' rolling mean and the choice of
-the ``best`` checkpoint."""
-
 
 class _Strict(BaseModel):
     """Frozen, unknown keys rejected.

@@ -14,9 +14,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
-from torcs_lab.common.config import RunConfig
+if TYPE_CHECKING:  # pragma: no cover - the records need no pydantic at run time
+    from torcs_lab.common.config import RunConfig
+
 
 
 @dataclass(frozen=True)

@@ -29,9 +29,11 @@ from torcs_lab.db.episodes import (
     delete_episodes_from,
     episode_count,
     episodes_frame,
+    mean_of_last,
     record_episode,
     refresh_run_stats,
     returns_downsampled,
+    steps_to_threshold,
 )
 from torcs_lab.db.results import (
     BaselineInfo,
@@ -39,6 +41,7 @@ from torcs_lab.db.results import (
     best_baseline_lap,
     delete_evaluations_after,
     evaluations_frame,
+    evaluations_of,
     record_baseline,
     record_evaluation,
 )
@@ -56,9 +59,11 @@ __all__ = [
     "episode_count",
     "episodes_frame",
     "evaluations_frame",
+    "evaluations_of",
     "get_run",
     "list_runs",
     "make_engine",
+    "mean_of_last",
     "open_engine",
     "parse_run_ref",
     "record_baseline",
@@ -73,5 +78,6 @@ __all__ = [
     "session_for",
     "session_scope",
     "sqlite_path",
+    "steps_to_threshold",
     "upgrade",
 ]

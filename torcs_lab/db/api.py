@@ -13,14 +13,18 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime
+from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session, contains_eager
 
-from torcs_lab.common.config import RunConfig
 from torcs_lab.db.engine import session_scope
 from torcs_lab.db.models import Experiment, Run
+
+if TYPE_CHECKING:  # pragma: no cover
+    from torcs_lab.common.config import RunConfig
 
 SessionOrEngine = Session | Engine
 
@@ -67,7 +71,7 @@ class RunInfo:
     variant: str
     seed: int
     status: str
-    config: RunConfig
+    config_data: dict[str, Any]  # the stored JSON; ``config`` validates it on first use
     config_hash: str
     steps: int
     steps_done: int
@@ -91,6 +95,13 @@ class RunInfo:
     best_return: float | None = None
     smoothed_return: float | None = None  # mean of the last SMOOTHING_EPISODES
 
+    @cached_property
+    def config(self) -> RunConfig:
+        """The resolved config the run was (or will be) trained with."""
+        from torcs_lab.common.config import RunConfig  # pydantic: only when a config is read
+
+        return RunConfig.model_validate(self.config_data)
+
 
 def _info(run: Run) -> RunInfo:
     return RunInfo(
@@ -100,7 +111,7 @@ def _info(run: Run) -> RunInfo:
         variant=run.variant,
         seed=run.seed,
         status=run.status,
-        config=RunConfig.model_validate(run.config),
+        config_data=run.config,
         config_hash=run.config_hash,
         steps=run.steps,
         steps_done=run.steps_done,

@@ -18,6 +18,7 @@ Every failure is a one-line ``torcs_lab.db.errors.DatabaseError`` naming the dat
 from __future__ import annotations
 
 import os
+import re
 import sqlite3
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -184,11 +185,44 @@ def head_revisions() -> tuple[str, ...]:
     return tuple(sorted(ScriptDirectory.from_config(alembic_config()).get_heads()))
 
 
-def current_revisions(engine: Engine) -> tuple[str, ...]:
-    from alembic.runtime.migration import MigrationContext
+_REVISION = re.compile(r'^revision\s*=\s*"([^"]+)"', re.MULTILINE)
+_DOWN_REVISION = re.compile(r'^down_revision\s*=\s*(None|"[^"]*")', re.MULTILINE)
 
-    with engine.connect() as conn:
-        return tuple(sorted(MigrationContext.configure(conn).get_current_heads()))
+
+@lru_cache(maxsize=1)
+def _heads_from_files() -> tuple[str, ...] | None:
+    """The head revision(s), read off the migration files' ``revision``/``down_revision``
+    lines without importing Alembic (200 ms of every command's start-up); None when a file
+    does not declare them that plainly (then Alembic is asked)."""
+    revisions, downs = set(), set()
+    for path in (migrations_dir() / "versions").glob("[!_]*.py"):
+        source = path.read_text()
+        rev, down = _REVISION.search(source), _DOWN_REVISION.search(source)
+        if rev is None or down is None:
+            return None
+        revisions.add(rev.group(1))
+        if down.group(1) != "None":
+            downs.add(down.group(1).strip('"'))
+    return tuple(sorted(revisions - downs)) or None
+
+
+def _stored_revisions(engine: Engine) -> tuple[str, ...] | None:
+    """The revisions in the database's ``alembic_version`` table, by plain SQL; None when
+    there is no such table (a new or foreign database)."""
+    from sqlalchemy.exc import OperationalError, ProgrammingError
+
+    try:
+        with engine.connect() as conn:
+            rows = conn.execute(text("SELECT version_num FROM alembic_version")).scalars()
+            return tuple(sorted(rows))
+    except (OperationalError, ProgrammingError):
+        return None
+
+
+def current_revisions(engine: Engine) -> tuple[str, ...]:
+    """The database's Alembic revisions (``()`` for a new database), read by plain SQL:
+    importing Alembic costs every command ~200 ms of start-up."""
+    return _stored_revisions(engine) or ()
 
 
 def upgrade(engine: Engine, revision: str = "head") -> bool:
@@ -198,10 +232,12 @@ def upgrade(engine: Engine, revision: str = "head") -> bool:
     one BEGIN IMMEDIATE transaction (Alembic re-reads the version inside it), on
     PostgreSQL under a transaction-scoped advisory lock.
     """
+    if revision == "head":
+        stored = _stored_revisions(engine)
+        if stored is not None and stored == (_heads_from_files() or head_revisions()):
+            return False
     from alembic import command
 
-    if revision == "head" and current_revisions(engine) == head_revisions():
-        return False
     cfg = alembic_config(engine.url.render_as_string(hide_password=False))
     with engine.begin() as conn:
         if conn.dialect.name == "postgresql":

@@ -16,8 +16,8 @@ from typing import TYPE_CHECKING
 from sqlalchemy import case, delete, func, select, update
 from sqlalchemy.orm import Session
 
-from torcs_lab.common.config import SMOOTHING_EPISODES
 from torcs_lab.common.records import EpisodeRecord
+from torcs_lab.common.summaries import SMOOTHING_EPISODES
 from torcs_lab.db.api import SessionOrEngine, session_for
 from torcs_lab.db.models import Episode, Run
 
@@ -37,11 +37,33 @@ def episode_count(db: SessionOrEngine, run_id: int) -> int:
         return int(s.scalar(select(func.count()).where(Episode.run_id == run_id)) or 0)
 
 
-def _smoothed(s: Session, run_id: int) -> float | None:
+def _smoothed(s: Session, run_id: int, n: int = SMOOTHING_EPISODES) -> float | None:
     last = (select(Episode.episode_return).where(Episode.run_id == run_id)
-            .order_by(Episode.index.desc()).limit(SMOOTHING_EPISODES).subquery())
+            .order_by(Episode.index.desc()).limit(n).subquery())
     value = s.scalar(select(func.avg(last.c.episode_return)))
     return None if value is None else float(value)
+
+
+def mean_of_last(db: SessionOrEngine, run_id: int, n: int = SMOOTHING_EPISODES) -> float | None:
+    """Mean return of the run's last ``n`` episodes (the run's smoothed return for the
+    default ``n``, which is also kept on its row); reads ``n`` rows."""
+    with session_for(db) as s:
+        return _smoothed(s, run_id, n)
+
+
+def steps_to_threshold(db: SessionOrEngine, run_id: int, threshold: float,
+                       window: int = SMOOTHING_EPISODES) -> int | None:
+    """The run's step counter at the end of the first episode where the rolling mean of
+    the last ``window`` returns (fewer at the start) reaches ``threshold``; None if never.
+    Computed in SQL with a window function: one number comes back, not the episodes."""
+    rolling = func.avg(Episode.episode_return).over(
+        order_by=Episode.index, rows=(-(window - 1), 0))
+    q = (select((Episode.global_step + Episode.length).label("end"), rolling.label("mean"))
+         .where(Episode.run_id == run_id).subquery())
+    with session_for(db) as s:
+        value = s.scalar(select(q.c.end).where(q.c.mean >= threshold).order_by(q.c.end)
+                         .limit(1))
+    return None if value is None else int(value)
 
 
 def refresh_run_stats(db: SessionOrEngine, run_id: int) -> None:

@@ -92,6 +92,18 @@ def evaluations_frame(db: SessionOrEngine, run_ids: list[int] | None = None) -> 
     return pd.DataFrame(data, columns=cols)
 
 
+def evaluations_of(db: SessionOrEngine, run_id: int) -> list[EvaluationRecord]:
+    """A run's evaluations, oldest first (periodic ones carry their training step)."""
+    with session_for(db) as s:
+        rows = s.scalars(select(Evaluation).where(Evaluation.run_id == run_id)
+                         .order_by(Evaluation.id)).all()
+        return [EvaluationRecord(checkpoint=r.checkpoint, track=r.track, laps=r.laps,
+                                 distance_before_offroad_m=r.distance_before_offroad_m,
+                                 lap_times_s=list(r.lap_times_s),
+                                 offroad_count=r.offroad_count, damage=r.damage, step=r.step)
+                for r in rows]
+
+
 def delete_evaluations_after(db: SessionOrEngine, run_id: int, step: int) -> int:
     """Delete the run's periodic evaluations made after training step ``step`` (a resumed
     run redoes them); returns how many."""

@@ -36,13 +36,10 @@ class RunProgress:
         self,
         console: Console | None = None,
         names: Callable[[int], str] | None = None,
-        smoothing: float = 0.1,
     ):
         self.console = console or Console(stderr=True)
         self._names = names or (lambda rid: f"run{rid}")
-        self._alpha = smoothing
         self._tasks: dict[int, TaskID] = {}
-        self._smooth: dict[int, float] = {}
         self._info: dict[int, str] = {}
         self.progress = Progress(
             TextColumn("[bold]{task.description}"),
@@ -87,12 +84,11 @@ class RunProgress:
                 info.append(str(f["track"]))
             last = f.get("last_return")
             if isinstance(last, int | float):
-                s = f.get("smoothed_return")  # the trainer's own, if it sends one
-                if not isinstance(s, int | float):
-                    prev = self._smooth.get(rid)
-                    s = float(last) if prev is None else prev + self._alpha * (last - prev)
-                self._smooth[rid] = float(s)
-                info.append(f"return {last:,.1f} (smoothed {s:,.1f})")
+                # the trainer's smoothed return (mean of the last SMOOTHING_EPISODES), the
+                # same number `runs` and `show` print later
+                s = f.get("smoothed_return")
+                info.append(f"return {last:,.1f}" + (
+                    f" (smoothed {s:,.1f})" if isinstance(s, int | float) else ""))
             self._info[rid] = "  ".join(info)
             self.progress.update(t, completed=ev["step"], total=ev["total"], info=self._info[rid])
         elif kind == "end" and rid is not None:

@@ -36,7 +36,7 @@ import numpy as np
 import pandas as pd
 from sqlalchemy import Engine
 
-from torcs_lab.common.config import SMOOTHING_EPISODES
+from torcs_lab.common.summaries import SMOOTHING_EPISODES
 from torcs_lab.db import episodes_frame, evaluations_frame, list_runs
 
 SPEED_KMH = 40.0

@@ -33,6 +33,7 @@ __all__ = ["FIGURES", "FigureData", "FigureSpec", "XAxis", "compare_data", "draw
            "figures_dir", "write_figure"]
 
 GRID_POINTS = 200
+DRAWN_POINTS = 2000  # per run: see thin_for_drawing
 
 
 @dataclass
@@ -104,7 +105,8 @@ def _frame(
     engine: Engine, runs: list[tuple[int, str, str, int]], x: XAxis, window: int
 ) -> pd.DataFrame:
     """runs: (run_id, variant, label, seed)."""
-    ep = episodes_frame(engine, [r[0] for r in runs])
+    ep = episodes_frame(engine, [r[0] for r in runs],
+                        columns=("run_id", "index", "global_step", "length", "episode_return"))
     meta = pd.DataFrame(runs, columns=["run_id", "variant", "label", "seed"])
     cols = ["run_id", "run", "variant", "label", "seed", "episode", "step", "x", "ret", "smooth"]
     if ep.empty:
@@ -135,12 +137,12 @@ def figure_data(
     labels = labels or {}
     with Session(engine) as s:
         rows = s.execute(
-            select(Run.id, Run.variant, Run.seed, Run.status)
+            select(Run.id, Run.variant, Run.seed, Run.status, Run.n_episodes)
             .join(ExperimentRow)
             .where(ExperimentRow.name == experiment)
             .order_by(Run.id)
         ).all()
-    have_eps = set(episodes_frame(engine, [r.id for r in rows])["run_id"].unique())
+    have_eps = {r.id for r in rows if r.n_episodes}
     runs = [(r.id, r.variant, r.seed, r.status) for r in rows]
     chosen = choose_runs(runs, have_eps)
     missing = missing_runs(expected or [], chosen, runs)
@@ -179,11 +181,29 @@ def compare_data(
     )
 
 
+def thin_for_drawing(raw: pd.DataFrame, points: int = DRAWN_POINTS) -> pd.DataFrame:
+    """At most ``points`` rows per run, for drawing only: a run with more episodes has its
+    returns averaged over consecutive episodes (and its x at the group's last episode), so a
+    million-episode figure draws as fast as a small one. The frames tests read are whole."""
+    if raw.empty or raw.groupby("run_id").size().max() <= points:
+        return raw
+    parts = []
+    for _, g in raw.groupby("run_id", sort=False):
+        if len(g) <= points:
+            parts.append(g)
+            continue
+        group = np.arange(len(g)) * points // len(g)
+        agg = g.groupby(group).agg({**{c: "last" for c in g.columns if c not in
+                                       ("ret", "smooth")}, "ret": "mean", "smooth": "last"})
+        parts.append(agg[g.columns])
+    return pd.concat(parts, ignore_index=True)
+
+
 def draw(fd: FigureData):  # type: ignore[no-untyped-def]
     """The plotnine plot of ``fd``."""
     import plotnine as p9
 
-    raw = fd.raw.copy()
+    raw = thin_for_drawing(fd.raw.copy())
     summ = fd.summary.copy()
     label_order = list(
         dict.fromkeys(

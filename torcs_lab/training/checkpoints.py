@@ -10,7 +10,8 @@ of one database):
 - ``previous.pt`` + ``previous.state.json``: the ``latest`` pair before the last
   write. A resume whose ``latest`` is damaged falls back to it, with a warning.
 - ``best.pt`` + ``best.state.json``: the agent at the regular checkpoint with the best
-  smoothed return (mean of the last 10 episode returns), without the replay buffer.
+  smoothed return (mean of the last SMOOTHING_EPISODES = 20 episode returns), without the
+  replay buffer.
 - ``run.json``: whose folder this is (run name, run uid, database), written by the
   runner (``torcs_lab.experiments.queue.prepare_start``).
 

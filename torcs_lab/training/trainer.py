@@ -41,6 +41,7 @@ import numpy as np
 from torcs_lab.common.config import RunConfig
 from torcs_lab.common.control import ACTION_HIGH, ACTION_LOW, OUTPUT_ACTIVATIONS
 from torcs_lab.common.records import EpisodeRecord, RunContext
+from torcs_lab.common.summaries import SMOOTHING_EPISODES
 from torcs_lab.training import checkpoints as ckpt
 from torcs_lab.training.periodic import PeriodicEvaluator
 from torcs_lab.training.reward import episode_reward
@@ -53,7 +54,7 @@ from torcs_lab.training.termination import (
     TerminationMonitor,
 )
 
-SMOOTHING_WINDOW = 10
+SMOOTHING_WINDOW = SMOOTHING_EPISODES  # the smoothed return: one definition everywhere
 STOP_POLL_EVERY = 50  # steps between ctx.should_stop() polls
 HEARTBEAT_EVERY = 500
 PROGRESS_EVERY = 250
@@ -441,7 +442,7 @@ class _ProgressBar:
                steps_per_s: float) -> None:
         ret = f"{smoothed:9.1f}" if smoothed is not None else "        -"
         self._progress.update(self._task, completed=step,
-                              info=f"ep {episode} {track} return~{ret} {steps_per_s:5.0f} st/s")
+                              info=f"ep {episode} {track} smoothed {ret} {steps_per_s:5.0f} st/s")
 
     def close(self) -> None:
         self._progress.stop()

@@ -793,6 +793,8 @@ class Update {
   // From dL/dq (gq_) down through the online critic (buffers oc_). With weight_grads: the
   // critic's gradients, and Adam + target per layer; without: only dL/da into ga_.
   void critic_backward(const float* s, bool weight_grads, const AdamCoef& c) {
+    // Per layer: the input's gradient first (it reads the old weights, still in cache from
+    // the forward pass), then the weight gradient, then Adam + target on that layer.
     const int64_t B = batch_, h1 = ch_[0], wc = h1 + adim_;
     const size_t nl = cl_.size();
     Net& n = cn_;
@@ -801,42 +803,40 @@ class Update {
     float* gcur = g1_;
     float* gnext = g2_;
     const Lin& o = cout_;
+    gemm(false, false, B, hl, 1, 1.0f, gq_, 1, n.P + o.w, hl, 0.0f, gcur, hl);
     if (weight_grads) {
       gemm(true, false, 1, hl, B, 1.0f, gq_, 1, last, hl, 0.0f, n.G + o.w, hl);
       colsum_par(gq_, 1, B, 1, n.G + o.b);
+      adam(n, o, c);
     }
-    gemm(false, false, B, hl, 1, 1.0f, gq_, 1, n.P + o.w, hl, 0.0f, gcur, hl);
-    if (weight_grads) adam(n, o, c);
     act_backward_par(gcur, hl, last, hl, B, hl, act_);
     for (size_t k = nl - 1; k >= 1; --k) {
       const Lin& l = cl_[k];
       const float* in = k == 1 ? oc_.c : oc_.h[k - 1];
-      if (weight_grads) {
-        gemm(true, false, l.out, l.in, B, 1.0f, gcur, l.out, in, l.in, 0.0f, n.G + l.w, l.in);
-        colsum_par(gcur, l.out, B, l.out, n.G + l.b);
-      }
       if (k >= 2) {
         gemm(false, false, B, l.in, l.out, 1.0f, gcur, l.out, n.P + l.w, l.in, 0.0f, gnext,
              l.in);
-        if (weight_grads) adam(n, l, c);
-        act_backward_par(gnext, l.in, oc_.h[k - 1], l.in, B, l.in, act_);
-        std::swap(gcur, gnext);
-        continue;
-      }
-      if (!weight_grads) {  // dQ/da: the action's columns of W2
+      } else if (weight_grads) {  // dL/dh1: the h1 columns of W2
+        gemm(false, false, B, h1, l.out, 1.0f, gcur, l.out, n.P + l.w, wc, 0.0f, gnext, h1);
+      } else {  // dQ/da: the action's columns of W2; the actor step needs nothing more
         gemm(false, false, B, adim_, l.out, 1.0f, gcur, l.out, n.P + l.w + h1, wc, 0.0f, ga_,
              adim_);
         return;
       }
-      gemm(false, false, B, h1, l.out, 1.0f, gcur, l.out, n.P + l.w, wc, 0.0f, gnext, h1);
-      adam(n, l, c);
-      act_backward_par(gnext, h1, oc_.c, wc, B, h1, act_);
-      const Lin& l1 = cl_[0];
-      gemm(true, false, h1, obs_, B, 1.0f, gnext, h1, s, obs_, 0.0f, n.G + l1.w, obs_);
-      colsum_par(gnext, h1, B, h1, n.G + l1.b);
-      adam(n, l1, c);
-      return;
+      if (weight_grads) {
+        gemm(true, false, l.out, l.in, B, 1.0f, gcur, l.out, in, l.in, 0.0f, n.G + l.w, l.in);
+        colsum_par(gcur, l.out, B, l.out, n.G + l.b);
+        adam(n, l, c);
+      }
+      const float* h_in = k == 1 ? oc_.c : oc_.h[k - 1];
+      const int64_t w_in = k == 1 ? h1 : l.in, ld_in = k == 1 ? wc : l.in;
+      act_backward_par(gnext, w_in, h_in, ld_in, B, w_in, act_);
+      std::swap(gcur, gnext);
     }
+    const Lin& l1 = cl_[0];  // weight_grads only: gcur is dL/dz1
+    gemm(true, false, h1, obs_, B, 1.0f, gcur, h1, s, obs_, 0.0f, n.G + l1.w, obs_);
+    colsum_par(gcur, h1, B, h1, n.G + l1.b);
+    adam(n, l1, c);
   }
 
   // From dL/da (ga_) through the output head and the actor (buffers oa_); Adam + target per
@@ -853,11 +853,11 @@ class Update {
       }
     const Lin& o = aout_;
     const int64_t hl = o.in;
-    gemm(true, false, adim_, hl, B, 1.0f, go_, adim_, oa_.h[L - 1], hl, 0.0f, n.G + o.w, hl);
-    colsum_par(go_, adim_, B, adim_, n.G + o.b);
     float* gcur = g1_;
     float* gnext = g2_;
     gemm(false, false, B, hl, adim_, 1.0f, go_, adim_, n.P + o.w, hl, 0.0f, gcur, hl);
+    gemm(true, false, adim_, hl, B, 1.0f, go_, adim_, oa_.h[L - 1], hl, 0.0f, n.G + o.w, hl);
+    colsum_par(go_, adim_, B, adim_, n.G + o.b);
     adam(n, o, c);
     for (size_t ii = L; ii-- > 0;) {
       const Lin& l = al_[ii];
@@ -865,12 +865,12 @@ class Update {
       if (ln_)
         ln_backward(gcur, oa_.z[ii], oa_.mean[ii], oa_.rstd[ii], n.P + l.gamma, n.G + l.gamma,
                     n.G + l.beta, B, l.out);
-      const float* in = ii == 0 ? s : oa_.h[ii - 1];
-      gemm(true, false, l.out, l.in, B, 1.0f, gcur, l.out, in, l.in, 0.0f, n.G + l.w, l.in);
-      colsum_par(gcur, l.out, B, l.out, n.G + l.b);
       if (ii > 0)
         gemm(false, false, B, l.in, l.out, 1.0f, gcur, l.out, n.P + l.w, l.in, 0.0f, gnext,
              l.in);
+      const float* in = ii == 0 ? s : oa_.h[ii - 1];
+      gemm(true, false, l.out, l.in, B, 1.0f, gcur, l.out, in, l.in, 0.0f, n.G + l.w, l.in);
+      colsum_par(gcur, l.out, B, l.out, n.G + l.b);
       adam(n, l, c);
       std::swap(gcur, gnext);
     }
