@@ -46,3 +46,27 @@ def test_quickstart_runs_on_real_torcs(workdir: Path, monkeypatch: pytest.Monkey
     res = runner.invoke(app, ["report", "--experiment", "quickstart", "--experiments", shipped])
     assert res.exit_code == 0, res.output
     assert (workdir / "results" / "figures" / "quickstart.png").stat().st_size > 1000
+    # the quickstart config evaluates the final policy (eval_every): show lists it
+    res = runner.invoke(app, ["show", "run1"])
+    assert res.exit_code == 0, res.output
+    assert "evaluations during training" in res.output and "step       600:" in res.output
+    evals = db.evaluations_of(db.open_engine(), 1)
+    assert {e.track for e in evals} == {"g-track-2", "g-track-1"} and {e.step for e in evals} \
+        == {600}
+    # the run's driver as a small agent file, then driven without a database
+    agent = workdir / "quick.agent.pt"
+    res = runner.invoke(app, ["export-agent", "run1", "-o", str(agent), "--checkpoint",
+                              "latest"])
+    assert res.exit_code == 0, res.output
+    assert agent.is_file() and "run1 (quickstart/default, seed 0)" in res.output
+    res = runner.invoke(app, ["drive", "--agent", str(agent), "--track", "e-track-3",
+                              "--json", "--no-builtin"])
+    assert res.exit_code == 0, res.output
+    import json
+
+    rep = json.loads(res.stdout)
+    assert rep["track"] == "e-track-3" and rep["builtin_ratio"] is None
+    assert {"laps", "lap_times_s", "distance_m"} <= rep.keys() and rep["distance_m"] >= 0
+    res = runner.invoke(app, ["drive", "--agent", str(workdir / "nope.pt"), "--track",
+                              "e-track-3"])
+    assert res.exit_code == 2 and "no such file" in res.stderr

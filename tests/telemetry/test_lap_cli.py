@@ -59,7 +59,6 @@ def _run_with_stored_drive(db: str, drive: object, track: str) -> int:
     """A run row with one evaluation on ``track`` and that drive's telemetry."""
     from torcs_lab.db import record_evaluation
     from torcs_lab.db.models import Experiment, Run
-    from torcs_lab.db.telemetry import store_telemetry
     from torcs_lab.training.laps import store_drive_telemetry
 
     engine = open_engine(db)
@@ -79,7 +78,6 @@ def _run_with_stored_drive(db: str, drive: object, track: str) -> int:
     eid = record_evaluation(engine, run_id, drive.record)
     assert store_drive_telemetry(engine, drive, driver=f"run{run_id}", car=cfg.car, hz=50.0,
                                  evaluation_id=eid) is not None
-    del store_telemetry
     return run_id
 
 

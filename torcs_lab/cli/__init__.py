@@ -26,6 +26,7 @@ def _register() -> None:
     from torcs_lab.cli import (
         bench_cmds,
         db_cmds,
+        drive_cmds,
         lap_cmds,
         results_cmds,
         run_cmds,
@@ -37,6 +38,7 @@ def _register() -> None:
     run_cmds.register(app)
     results_cmds.register(app)
     training_cmds.register(app)
+    drive_cmds.register(app)
     lap_cmds.register(app)
     db_cmds.register(app)
     bench_cmds.register(app)

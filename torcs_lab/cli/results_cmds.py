@@ -262,7 +262,12 @@ def _print_evaluations(engine: Any, run_ids: list[int], stem: str) -> None:
     if ev.empty:
         console.print(f"{stem}: no evaluations recorded (torcs-lab evaluate RUN)")
         return
-    t = _table(f"{stem}: evaluations", ["run", "variant", "seed", "track", "laps",
+    # periodic evaluations: only each run's last point (the curve is in the figure)
+    periodic = ev["step"].notna()
+    last = ev[periodic].groupby("run_id")["step"].transform("max")
+    ev = ev[~periodic | (ev["step"] == last.reindex(ev.index))]
+    t = _table(f"{stem}: evaluations (periodic ones: the last point of each run)",
+               ["run", "variant", "seed", "track", "laps",
                                         "m before off-road", "best lap s", "off-road",
                                         "damage", "checkpoint"])
     for r in ev.itertuples():
@@ -356,8 +361,47 @@ def export_cmd(
     console.print(f"wrote {path}")
 
 
+def claims_cmd(
+    as_json: bool = typer.Option(False, "--json", help="Per-run metrics and claim results "
+                                 "as JSON instead of the Markdown tables."),
+    db: str = db_option(),
+) -> None:
+    """Check the paper's claims against the finished runs: per-run metrics, and per claim
+    the values of both variants over seeds, the difference with a 95 % bootstrap interval
+    over seeds and a verdict (held, not held, not decidable, no data).
+
+    The metrics and the verdict rules are documented in `torcs_lab/plots/claims.py` and
+    `results/README.md`.
+    """
+    from torcs_lab.plots.claims import CLAIMS, check_claim, claims_markdown, run_metrics
+
+    engine = open_db(db, write=False)
+    metrics = run_metrics(engine)
+    results = [check_claim(c, metrics) for c in CLAIMS]
+    if as_json:
+        print(json.dumps({
+            "runs": json.loads(metrics.to_json(orient="records")),
+            "claims": [{"key": r.claim.key, "claim": r.claim.text, "metric": r.claim.metric,
+                        "a": "/".join(r.claim.a), "b": "/".join(r.claim.b),
+                        "a_values": r.a_values, "b_values": r.b_values, "diff": r.diff,
+                        "ci95": [r.lo, r.hi], "verdict": r.verdict, "why": r.why}
+                       for r in results]}, indent=1))
+        return
+    cols = ["run", "experiment", "variant", "seed", "final_return", "reward_per_step",
+            "steps_to_speed", "heldout_laps", "heldout_distance_m", "train_laps", "learned"]
+    shown = metrics[cols] if not metrics.empty else metrics
+    print("| " + " | ".join(cols) + " |\n|" + "---|" * len(cols))
+    for row in shown.itertuples(index=False):
+        print("| " + " | ".join("-" if v is None or v != v else
+                                (f"{v:,.1f}" if isinstance(v, float) else str(v))
+                                for v in row) + " |")
+    print()
+    print(claims_markdown(results))
+
+
 def register(app: typer.Typer) -> None:
     app.command("runs")(runs_cmd)
+    app.command("claims")(claims_cmd)
     app.command("show")(show_cmd)
     app.command("compare")(compare_cmd)
     app.command("report")(report_cmd)

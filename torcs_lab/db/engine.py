@@ -215,8 +215,13 @@ def _stored_revisions(engine: Engine) -> tuple[str, ...] | None:
         with engine.connect() as conn:
             rows = conn.execute(text("SELECT version_num FROM alembic_version")).scalars()
             return tuple(sorted(rows))
-    except (OperationalError, ProgrammingError):
-        return None
+    except (OperationalError, ProgrammingError) as e:
+        # only "there is no such table": a server that is down, a wrong password, a
+        # read-only or locked file are errors that open_engine words in one line
+        msg = str(getattr(e, "orig", None) or e).lower()
+        if "alembic_version" in msg and ("no such table" in msg or "does not exist" in msg):
+            return None
+        raise
 
 
 def current_revisions(engine: Engine) -> tuple[str, ...]:

@@ -45,6 +45,11 @@ SIMILAR_BAND = 0.25
 BOOTSTRAP_SAMPLES = 10_000
 
 Better = Literal["higher", "lower", "similar"]
+METRIC_COLUMNS = ["run_id", "run", "experiment", "variant", "seed", "steps", "episodes",
+                  "final_return", "reward_per_step", "steps_to_speed", "reached_speed",
+                  "heldout_laps", "heldout_tracks", "heldout_distance_m",
+                  "heldout_distance_mean_m", "train_laps", "train_tracks", "learned",
+                  "eval_step"]
 
 
 def run_metrics(engine: Engine, experiments: Sequence[str] | None = None) -> pd.DataFrame:
@@ -52,7 +57,7 @@ def run_metrics(engine: Engine, experiments: Sequence[str] | None = None) -> pd.
     runs = [r for r in list_runs(engine, status="done")
             if experiments is None or r.experiment in experiments]
     if not runs:
-        return pd.DataFrame(columns=["run_id", "experiment", "variant", "seed"])
+        return pd.DataFrame(columns=METRIC_COLUMNS)
     ep = episodes_frame(engine, [r.id for r in runs],
                         columns=("run_id", "index", "global_step", "episode_return", "length"))
     ev = evaluations_frame(engine, [r.id for r in runs])
@@ -91,7 +96,7 @@ def run_metrics(engine: Engine, experiments: Sequence[str] | None = None) -> pd.
                                          | (lt["laps"] >= 1)).any()),
             "eval_step": int(v["step"].max()) if len(v) else None,
         })
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows, columns=METRIC_COLUMNS)
 
 
 def bootstrap_diff(a: Sequence[float], b: Sequence[float], *, relative: bool = False,

@@ -251,8 +251,18 @@ def figures_dir() -> Path:
     return results_dir() / "figures"
 
 
-def write_figure(fd: FigureData, stem: str, out_dir: Path | None = None) -> list[Path]:
-    """Save ``fd`` as ``<stem>.png`` and ``<stem>.pdf``; returns the paths."""
+def label_order(fd: FigureData) -> list[str]:
+    """The legend order of ``fd``'s labels: the experiment's variants first."""
+    raw = fd.raw
+    return list(dict.fromkeys(
+        [raw.loc[raw.variant == v, "label"].iloc[0] for v in fd.variant_order
+         if (raw.variant == v).any()] + list(raw["label"].unique())))
+
+
+def write_figure(fd: FigureData, stem: str, out_dir: Path | None = None,
+                 below: object = None) -> list[Path]:
+    """Save ``fd`` as ``<stem>.png`` and ``<stem>.pdf`` (with the plotnine plot ``below``
+    stacked under the return curve when given); returns the paths."""
     if fd.raw.empty:
         raise ValueError(
             f"{stem}: no episodes in the database to draw"
@@ -261,6 +271,13 @@ def write_figure(fd: FigureData, stem: str, out_dir: Path | None = None) -> list
     out_dir = out_dir or figures_dir()
     out_dir.mkdir(parents=True, exist_ok=True)
     plot = draw(fd)
+    if below is not None:
+        import plotnine as p9
+        from plotnine.composition import Stack
+
+        # the composition takes its size from its plots' themes: room for both panels
+        height = (7 if fd.stacked else 4.5) + 3.6
+        plot = Stack([plot, below]) & p9.theme(figure_size=(8, height))  # type: ignore[list-item]
     paths = [out_dir / f"{stem}.png", out_dir / f"{stem}.pdf"]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # plotnine's "saving ..." chatter

@@ -12,7 +12,7 @@ from sqlalchemy import Engine
 from torcs_lab.common.records import ExperimentOutline
 from torcs_lab.db import episodes_frame, get_run
 from torcs_lab.paths import results_dir
-from torcs_lab.plots.figures import FigureData, figure_data, write_figure
+from torcs_lab.plots.figures import FigureData, figure_data, label_order, write_figure
 from torcs_lab.plots.specs import FIGURES, ExportFormat, XAxis
 
 
@@ -77,5 +77,12 @@ def figure_for(
         window=window,
         stacked=stacked,
     )
-    paths = write_figure(fd, stem, out_dir)
+    below = None
+    if not fd.raw.empty:
+        from torcs_lab.plots.heldout import draw_heldout, heldout_curve_data
+
+        held = heldout_curve_data(engine, fd.raw)
+        if not held.empty:
+            below = draw_heldout(held, label_order(fd))
+    paths = write_figure(fd, stem, out_dir, below=below)
     return Report(stem, fd, paths, sorted(fd.raw["run_id"].unique().tolist()))
