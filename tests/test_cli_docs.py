@@ -63,7 +63,8 @@ def test_top_level_help_lists_every_command() -> None:
     assert sorted(shown) == sorted(root_command().commands)
     assert sorted(shown) == sorted([
         "run", "queue", "worker", "runs", "show", "compare", "report", "export", "cancel",
-        "db", "tracks", "torcs", "doctor", "evaluate", "baseline", "lap", "bench"])
+        "claims", "db", "tracks", "torcs", "doctor", "evaluate", "baseline", "drive",
+        "export-agent", "lap", "bench"])
 
 
 def _readme_commands() -> list[list[str]]:

@@ -79,8 +79,9 @@ def drive_cmd(
 def export_agent_cmd(
     run: str = run_argument("The run whose agent to export, as `torcs-lab runs` names it."),
     out: Path = typer.Option(..., "--out", "-o", metavar="FILE", help="The agent file to write."),
-    checkpoint: str = typer.Option("best", "--checkpoint",
-                                   help="latest, best, or the path of a checkpoint file."),
+    checkpoint: str = typer.Option("best", "--checkpoint", metavar="NAME|FILE",
+                                   help="latest, best, previous, or the path of a checkpoint "
+                                   "file."),
     db: str = db_option(),
 ) -> None:
     """Write a run's driver as a small agent file: the actor and how it observes (sensors,

@@ -44,6 +44,7 @@ def _queue(
     *,
     workers: int | None = None,
     device: str | None = None,
+    reuse: bool = True,
 ) -> tuple[Any, Any]:
     """Queue the runs of ``experiment`` not done yet; prints what it did. Everything it
     was given is checked before anything is queued."""
@@ -63,6 +64,11 @@ def _queue(
     except (KeyError, ValueError) as e:
         raise fail(str(e).strip("'\"")) from e
     engine = open_db(db)
+    if reuse:
+        from torcs_lab.experiments.reuse import copy_identical_runs
+
+        for c in copy_identical_runs(engine, planned, {exp.name: exp.description}):
+            console.print(f"run{c.run_id}: {c.note}", highlight=False)
     res = queue_runs(engine, planned, descriptions={exp.name: exp.description}, resume=resume)
     for msg in res.messages:
         console.print(msg, highlight=False)
@@ -138,6 +144,11 @@ def run_cmd(
         "--resume",
         help="Continue unfinished runs from their last checkpoint instead of restarting them.",
     ),
+    reuse: bool = typer.Option(
+        True, "--reuse/--no-reuse",
+        help="A run whose config is already done in another experiment is recorded as a "
+        "copy of that run (episodes, evaluations) instead of training it again.",
+    ),
     device: Device | None = device_option(None, "Torch device (default: the run's config)."),
     experiments: Path = experiments_option(),
     db: str = db_option(),
@@ -153,7 +164,7 @@ def run_cmd(
     from torcs_lab.experiments.runner import run_runs
 
     engine, res = _queue(experiment, variant, seeds, steps, resume, experiments, db,
-                         workers=workers, device=device)
+                         workers=workers, device=device, reuse=reuse)
     todo = res.todo
     if not todo:
         console.print("nothing to do: every run is done")
@@ -181,12 +192,17 @@ def queue_cmd(
     resume: bool = typer.Option(
         False, "--resume", help="Re-queued runs continue from their checkpoint."
     ),
+    reuse: bool = typer.Option(
+        True, "--reuse/--no-reuse",
+        help="A run whose config is already done in another experiment is recorded as a "
+        "copy of that run instead of being queued.",
+    ),
     experiments: Path = experiments_option(),
     db: str = db_option(),
 ) -> None:
     """Only queue the runs of EXPERIMENT (train them with `torcs-lab worker`, on any machine
     sharing the database)."""
-    _queue(experiment, variant, seeds, steps, resume, experiments, db)
+    _queue(experiment, variant, seeds, steps, resume, experiments, db, reuse=reuse)
 
 
 def worker_cmd(
