@@ -505,3 +505,16 @@ def test_pure_python_path_matches_compiled(monkeypatch: pytest.MonkeyPatch) -> N
         finally:
             env.close()
     np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_timeout_default_from_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    from torcs_lab.torcs.env import DEFAULT_TIMEOUT_S, default_timeout_s
+
+    monkeypatch.delenv("TORCS_LAB_TIMEOUT_S", raising=False)
+    assert default_timeout_s() == DEFAULT_TIMEOUT_S == 10.0
+    monkeypatch.setenv("TORCS_LAB_TIMEOUT_S", "600")
+    assert default_timeout_s() == 600.0
+    for bad in ("0", "-3", "soon", "inf"):
+        monkeypatch.setenv("TORCS_LAB_TIMEOUT_S", bad)
+        with pytest.raises(ValueError, match="TORCS_LAB_TIMEOUT_S"):
+            default_timeout_s()

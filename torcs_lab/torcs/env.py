@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import weakref
 from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
@@ -125,6 +126,24 @@ def auto_gear(gear: float, rpm: float) -> int:
     return g
 
 
+
+ENV_TIMEOUT_S = "TORCS_LAB_TIMEOUT_S"
+DEFAULT_TIMEOUT_S = 10.0
+
+
+def default_timeout_s() -> float:
+    """``$TORCS_LAB_TIMEOUT_S`` (seconds) if set, else 10; ValueError names a bad value."""
+    raw = os.environ.get(ENV_TIMEOUT_S)
+    if raw is None:
+        return DEFAULT_TIMEOUT_S
+    try:
+        value = float(raw)
+    except ValueError:
+        value = float("nan")
+    if not math.isfinite(value) or value <= 0:
+        raise ValueError(f"${ENV_TIMEOUT_S} = {raw!r}: must be a positive number of seconds")
+    return value
+
 class TorcsEnv(gym.Env):
     """The real TORCS 1.3.7 simulator, one car, lockstep SCR control.
 
@@ -138,7 +157,10 @@ class TorcsEnv(gym.Env):
         manual_gear: the action's 4th element is the gear (-1..6) instead of the
             automatic gearbox.
         car: TORCS car name (``cars/<car>`` in the data folder).
-        timeout_s: how long both sides wait for each other (handshake, each step).
+        timeout_s: how long both sides wait for each other (handshake, each step), in wall
+            time; default ``$TORCS_LAB_TIMEOUT_S`` or 10 s (raise it for a machine so busy
+            that a learner may not run for seconds, or for training that is paused with
+            SIGSTOP: the robot's wait keeps counting while it is stopped).
         server: ``"host:port"`` of an SCR server started elsewhere (e.g. ``torcs-lab
             torcs serve``); then no TORCS is launched and ``track``/``car`` are the
             server's business.
@@ -157,12 +179,14 @@ class TorcsEnv(gym.Env):
         angles: Sequence[float] | None = None,
         manual_gear: bool = False,
         car: str = install.DEFAULT_CAR,
-        timeout_s: float = 10.0,
+        timeout_s: float | None = None,
         server: str | None = None,
         reward_fn: Callable[[dict[str, np.ndarray]], float] | None = None,
     ):
         super().__init__()
         self.action_repeat = action_repeat(control_hz)  # ValueError naming control_hz
+        if timeout_s is None:
+            timeout_s = default_timeout_s()
         if not isinstance(timeout_s, int | float) or not math.isfinite(timeout_s) or timeout_s <= 0:
             raise ValueError(f"timeout_s {timeout_s!r}: must be a positive number of seconds")
         self.angles = tuple(float(a) for a in (DEFAULT_ANGLES if angles is None else angles))

@@ -22,6 +22,9 @@
 #include <ATen/Parallel.h>
 
 #include <dlfcn.h>
+#if defined(__x86_64__)
+#include <immintrin.h>
+#endif
 
 #include <algorithm>
 #include <chrono>
@@ -280,26 +283,131 @@ TL_CLONES void ln_backward(float* __restrict g, const float* __restrict z,
 }
 
 struct AdamCoef {
-  float step_size, bc2_sqrt, eps, one_minus_b1, b2, one_minus_b2, wd, tau;
+  float step_size, inv_bc2_sqrt, eps, one_minus_b1, b2, one_minus_b2, wd, tau;
 };
 
 // Adam (L2 weight decay added to the gradient, as torch.optim.Adam) on p from g, then the soft
-// target update t <- lerp(t, p, tau), in one pass.
-TL_CLONES void adam_target(float* __restrict p, const float* __restrict g, float* __restrict m,
-                           float* __restrict v, float* __restrict t, int64_t n, AdamCoef c) {
+// target update t <- lerp(t, p, tau), in one pass:
+//   g += wd p;  m += (1 - b1)(g - m);  v = b2 v + (1 - b2) g g;
+//   p -= step_size m / (sqrt(v) / sqrt(1 - b2^t) + eps);  t += tau (p - t)
+// A division and a square root per element made it bound by the divider (one vdivps and one
+// vsqrtps per 16 floats take longer than streaming the five arrays from L3), so the x86 paths
+// below multiply by 1/sqrt(1 - b2^t) and take 1/denominator as the hardware reciprocal plus
+// one Newton step (relative error ~2^-23: float rounding); every element of a segment takes
+// the same path (masked tails), so results do not depend on how the segment is split.
+TL_CLONES void adam_target_generic(float* __restrict p, const float* __restrict g,
+                                   float* __restrict m, float* __restrict v, float* __restrict t,
+                                   int64_t n, AdamCoef c) {
   const bool small_tau = c.tau < 0.5f;
   const float one_minus_tau = 1.0f - c.tau;
   for (int64_t i = 0; i < n; ++i) {
     const float gi = c.wd != 0.0f ? g[i] + p[i] * c.wd : g[i];
     const float mi = m[i] + c.one_minus_b1 * (gi - m[i]);
     const float vi = v[i] * c.b2 + c.one_minus_b2 * gi * gi;
-    const float denom = std::sqrt(vi) / c.bc2_sqrt + c.eps;
+    const float denom = std::sqrt(vi) * c.inv_bc2_sqrt + c.eps;
     const float pi = p[i] - c.step_size * mi / denom;
     m[i] = mi;
     v[i] = vi;
     p[i] = pi;
     t[i] = small_tau ? t[i] + c.tau * (pi - t[i]) : pi - (pi - t[i]) * one_minus_tau;
   }
+}
+
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(TL_NO_CLONES)
+#define TL_X86_KERNELS 1
+
+__attribute__((target("avx512f"))) void adam_target_avx512(float* p, const float* g, float* m,
+                                                           float* v, float* t, int64_t n,
+                                                           AdamCoef c) {
+  const __m512 b1c = _mm512_set1_ps(c.one_minus_b1), b2 = _mm512_set1_ps(c.b2),
+               b2c = _mm512_set1_ps(c.one_minus_b2), ib = _mm512_set1_ps(c.inv_bc2_sqrt),
+               eps = _mm512_set1_ps(c.eps), ss = _mm512_set1_ps(c.step_size),
+               wd = _mm512_set1_ps(c.wd), tau = _mm512_set1_ps(c.tau),
+               omt = _mm512_set1_ps(1.0f - c.tau), two = _mm512_set1_ps(2.0f);
+  const bool decay = c.wd != 0.0f, small_tau = c.tau < 0.5f;
+  for (int64_t i = 0; i < n; i += 16) {
+    const __mmask16 k = n - i >= 16 ? __mmask16(0xFFFF) : __mmask16((1u << (n - i)) - 1u);
+    __m512 gi = _mm512_maskz_loadu_ps(k, g + i);
+    __m512 pi = _mm512_maskz_loadu_ps(k, p + i);
+    if (decay) gi = _mm512_fmadd_ps(pi, wd, gi);
+    __m512 mi = _mm512_maskz_loadu_ps(k, m + i);
+    mi = _mm512_fmadd_ps(b1c, _mm512_sub_ps(gi, mi), mi);
+    __m512 vi = _mm512_maskz_loadu_ps(k, v + i);
+    vi = _mm512_fmadd_ps(_mm512_mul_ps(b2c, gi), gi, _mm512_mul_ps(vi, b2));
+    const __m512 d = _mm512_fmadd_ps(_mm512_sqrt_ps(vi), ib, eps);
+    __m512 r = _mm512_rcp14_ps(d);
+    r = _mm512_mul_ps(r, _mm512_fnmadd_ps(d, r, two));
+    pi = _mm512_fnmadd_ps(_mm512_mul_ps(ss, mi), r, pi);
+    __m512 ti = _mm512_maskz_loadu_ps(k, t + i);
+    ti = small_tau ? _mm512_fmadd_ps(tau, _mm512_sub_ps(pi, ti), ti)
+                   : _mm512_fnmadd_ps(_mm512_sub_ps(pi, ti), omt, pi);
+    _mm512_mask_storeu_ps(m + i, k, mi);
+    _mm512_mask_storeu_ps(v + i, k, vi);
+    _mm512_mask_storeu_ps(p + i, k, pi);
+    _mm512_mask_storeu_ps(t + i, k, ti);
+  }
+}
+
+__attribute__((target("avx2,fma"))) void adam_target_avx2(float* p, const float* g, float* m,
+                                                          float* v, float* t, int64_t n,
+                                                          AdamCoef c) {
+  const __m256 b1c = _mm256_set1_ps(c.one_minus_b1), b2 = _mm256_set1_ps(c.b2),
+               b2c = _mm256_set1_ps(c.one_minus_b2), ib = _mm256_set1_ps(c.inv_bc2_sqrt),
+               eps = _mm256_set1_ps(c.eps), ss = _mm256_set1_ps(c.step_size),
+               wd = _mm256_set1_ps(c.wd), tau = _mm256_set1_ps(c.tau),
+               omt = _mm256_set1_ps(1.0f - c.tau), two = _mm256_set1_ps(2.0f);
+  const bool decay = c.wd != 0.0f, small_tau = c.tau < 0.5f;
+  const __m256i lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+  for (int64_t i = 0; i < n; i += 8) {
+    const int left = n - i >= 8 ? 8 : static_cast<int>(n - i);
+    const __m256i k = _mm256_cmpgt_epi32(_mm256_set1_epi32(left), lane);
+    __m256 gi = _mm256_maskload_ps(g + i, k);
+    __m256 pi = _mm256_maskload_ps(p + i, k);
+    if (decay) gi = _mm256_fmadd_ps(pi, wd, gi);
+    __m256 mi = _mm256_maskload_ps(m + i, k);
+    mi = _mm256_fmadd_ps(b1c, _mm256_sub_ps(gi, mi), mi);
+    __m256 vi = _mm256_maskload_ps(v + i, k);
+    vi = _mm256_fmadd_ps(_mm256_mul_ps(b2c, gi), gi, _mm256_mul_ps(vi, b2));
+    const __m256 d = _mm256_fmadd_ps(_mm256_sqrt_ps(vi), ib, eps);
+    __m256 r = _mm256_rcp_ps(d);
+    r = _mm256_mul_ps(r, _mm256_fnmadd_ps(d, r, two));
+    pi = _mm256_fnmadd_ps(_mm256_mul_ps(ss, mi), r, pi);
+    __m256 ti = _mm256_maskload_ps(t + i, k);
+    ti = small_tau ? _mm256_fmadd_ps(tau, _mm256_sub_ps(pi, ti), ti)
+                   : _mm256_fnmadd_ps(_mm256_sub_ps(pi, ti), omt, pi);
+    _mm256_maskstore_ps(m + i, k, mi);
+    _mm256_maskstore_ps(v + i, k, vi);
+    _mm256_maskstore_ps(p + i, k, pi);
+    _mm256_maskstore_ps(t + i, k, ti);
+  }
+}
+#endif
+
+using adam_fn = void (*)(float*, const float*, float*, float*, float*, int64_t, AdamCoef);
+
+adam_fn pick_adam() {
+#ifdef TL_X86_KERNELS
+  const char* force = std::getenv("TORCS_LAB_NATIVE_ADAM");  // generic | avx2 | avx512
+  const std::string want = force != nullptr ? force : "";
+  __builtin_cpu_init();
+  if (want != "generic" && want != "avx2" && __builtin_cpu_supports("avx512f"))
+    return adam_target_avx512;
+  if (want != "generic" && __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma"))
+    return adam_target_avx2;
+#endif
+  return [](float* p, const float* g, float* m, float* v, float* t, int64_t n, AdamCoef c) {
+    adam_target_generic(p, g, m, v, t, n, c);
+  };
+}
+
+const adam_fn adam_target = pick_adam();
+
+std::string adam_kernel() {
+#ifdef TL_X86_KERNELS
+  if (adam_target == adam_target_avx512) return "avx512";
+  if (adam_target == adam_target_avx2) return "avx2";
+#endif
+  return "generic";
 }
 
 // Row (or column) blocks of an elementwise pass on the intra-op threads when there is enough
@@ -614,7 +722,7 @@ class Update {
     const double bc1 = 1.0 - std::pow(beta1_, s), bc2 = 1.0 - std::pow(beta2_, s);
     AdamCoef c;
     c.step_size = static_cast<float>(n.lr / bc1);
-    c.bc2_sqrt = static_cast<float>(std::sqrt(bc2));
+    c.inv_bc2_sqrt = static_cast<float>(1.0 / std::sqrt(bc2));
     c.eps = eps_;
     c.one_minus_b1 = static_cast<float>(1.0 - beta1_);
     c.b2 = static_cast<float>(beta2_);
@@ -1007,6 +1115,7 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("matmul", &matmul);
   m.def("gemm_backend", &gemm_backend);
   m.def("use_aten_gemm", &use_aten_gemm);
+  m.def("adam_kernel", &adam_kernel);
   m.def("set_profiling", &set_profiling);
   m.def("profile", &profile);
   m.attr("ABI_VERSION") = 1;
