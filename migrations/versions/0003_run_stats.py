@@ -37,11 +37,11 @@ def _columns() -> list[sa.Column]:
 def upgrade() -> None:
     # evaluations.step: the run's step counter when a periodic evaluation drove (eval_every);
     # NULL for evaluations of a saved checkpoint (`torcs-lab evaluate`).
-    with op.batch_alter_table("evaluations") as batch:
-        batch.add_column(sa.Column("step", sa.Integer(), nullable=True))
-    with op.batch_alter_table("runs") as batch:
-        for col in _columns():
-            batch.add_column(col)
+    # Plain ALTER TABLE, never a batch rebuild: on SQLite a rebuilt runs table would
+    # cascade into episodes (foreign keys are on) and delete them.
+    op.add_column("evaluations", sa.Column("step", sa.Integer(), nullable=True))
+    for col in _columns():
+        op.add_column("runs", col)
     # Backfill in SQL (portable between SQLite and PostgreSQL): one pass per column.
     op.execute(
         """
@@ -67,8 +67,7 @@ def upgrade() -> None:
 
 
 def downgrade() -> None:
-    with op.batch_alter_table("runs") as batch:
-        for col in reversed(_columns()):
-            batch.drop_column(col.name)
-    with op.batch_alter_table("evaluations") as batch:
-        batch.drop_column("step")
+    # ALTER TABLE ... DROP COLUMN (SQLite >= 3.35), not a batch rebuild (see upgrade)
+    for col in reversed(_columns()):
+        op.drop_column("runs", col.name)
+    op.drop_column("evaluations", "step")

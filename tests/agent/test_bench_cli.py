@@ -31,7 +31,7 @@ def test_bench_update_json_has_all_rates() -> None:
     assert all(p > 0 for p in parts)
     assert out["floor_ms"] == pytest.approx(sum(parts))
     assert out["overhead_vs_floor"] == pytest.approx(out["ms_per_update"] / out["floor_ms"])
-    assert out["floor"]["products"] == 27 and out["floor"]["mflop"] == pytest.approx(93.3312)
+    assert out["floor"]["products"] == 45 and out["floor"]["mflop"] == pytest.approx(93.3312)
     assert out["settings"]["update_backend"] in ("native", "python")
 
 

@@ -161,6 +161,8 @@ NATIVE = pytest.param("native", marks=pytest.mark.skipif(
 @pytest.mark.parametrize("impl", [NATIVE, "python", "autograd"])
 def test_actor_step_builds_no_critic_grads_and_targets_track_softly(impl: str) -> None:
     agent = make_agent(small_config(warmup_steps=0, tau=0.05), impl=impl)
+    if agent._fused is not None:
+        agent._fused.keep_grads()  # the native update keeps weight gradients in cache only
     run(agent, StandInEnv(1), 30)
     b, actor, critic, actor_t, critic_t = _batch_and_pre_update_nets(agent)
     with torch.no_grad():

@@ -18,7 +18,7 @@ from test_ddpg import HIGH, LOW, OBS, StandInEnv, grads, make_agent, run, small_
 
 from torcs_lab.agent import DDPGAgent, native
 from torcs_lab.agent.bench import _filled_agent
-from torcs_lab.agent.fast_update import update_products
+from torcs_lab.agent.fast_update import WGRAD_BLOCK_FLOATS, update_products
 from torcs_lab.common.config import AgentConfig, NoiseConfig
 from torcs_lab.common.control import OUTPUT_ACTIVATIONS
 
@@ -73,6 +73,8 @@ def test_native_gradients_are_the_python_updates() -> None:
     cfg = small_config(warmup_steps=0, norm="layer", critic_hidden=[32, 24, 16])
     agents = [make_agent(cfg, impl=impl) for impl in ("native", "python")]
     for agent in agents:
+        assert agent._fused is not None
+        agent._fused.keep_grads()  # the native update keeps weight gradients in cache only
         run(agent, StandInEnv(2), 30)
     for net in ("actor", "critic"):
         for g_n, g_p in zip(grads(agents[0], getattr(agents[0], net)),
@@ -108,7 +110,8 @@ def test_the_floor_lists_exactly_the_updates_products() -> None:
             py.update()
         assert counter.get_total_flops() == sum(p.flops for p in products)
     paper = update_products(29, 3, [300, 400], [300, 600], 32)
-    assert len(paper) == 27 and sum(p.flops for p in paper) == 93_331_200
+    assert len(paper) == 45 and sum(p.flops for p in paper) == 93_331_200
+    assert MOD.WGRAD_BLOCK_FLOATS == WGRAD_BLOCK_FLOATS
 
 
 @needs_native

@@ -121,3 +121,22 @@ def test_best_laps_and_column_selection(snapshot) -> None:  # type: ignore[no-un
     assert list(two.columns) == ["index", "episode_return"] and len(two) == len(ep)
     with pytest.raises(ValueError, match="unknown columns"):
         db.episodes_frame(snapshot, [rid], columns=("nope",))
+
+
+def test_downgrade_below_the_statistics_keeps_every_episode(snapshot) -> None:  # type: ignore[no-untyped-def]
+    """0003 adds columns with ALTER TABLE: no table rebuild, which on SQLite would cascade
+    into the episodes (foreign keys are on) and delete them."""
+    from sqlalchemy import func
+
+    from torcs_lab.db.engine import downgrade, upgrade
+    from torcs_lab.db.models import Episode
+
+    def count() -> int:
+        with snapshot.connect() as c:
+            return int(c.scalar(select(func.count()).select_from(Episode.__table__)))
+
+    assert count() == 470
+    downgrade(snapshot, "0002")
+    assert count() == 470
+    upgrade(snapshot)
+    assert count() == 470 and sum(r.n_episodes for r in db.list_runs(snapshot)) == 470

@@ -193,8 +193,9 @@ def test_0004_gives_every_run_a_unique_id_and_keeps_its_episodes(db_url: str) ->
 
 def test_new_runs_get_their_own_uid(db_url: str) -> None:
     from torcs_lab.common.config import RunConfig
+    from torcs_lab.experiments.folders import run_uid
     from torcs_lab.experiments.loader import PlannedRun
-    from torcs_lab.experiments.queue import queue_runs, run_uid
+    from torcs_lab.experiments.queue import queue_runs
 
     engine = open_engine(db_url)
     cfg = RunConfig(steps=100, tracks=["g-track-1"])

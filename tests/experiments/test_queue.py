@@ -19,17 +19,14 @@ from sqlalchemy import select, update
 from torcs_lab import db
 from torcs_lab.db.models import Run
 from torcs_lab.experiments.loader import load_experiments
-from torcs_lab.experiments.queue import (
-    cancel_run,
-    claim_next,
+from torcs_lab.experiments.queue import cancel_run, claim_next, queue_runs, requeue_stale
+from torcs_lab.experiments.runner import provenance, run_runs, run_worker
+from torcs_lab.experiments.workers import (
     display_status,
     new_worker_id,
     parse_worker_id,
-    queue_runs,
-    requeue_stale,
     worker_state,
 )
-from torcs_lab.experiments.runner import provenance, run_runs, run_worker
 
 STANDIN = f"{Path(__file__).with_name('standin_trainer.py')}:StandInTrainer"
 WORKER = """

@@ -199,3 +199,24 @@ def test_a_stop_mid_episode_then_resume_equals_no_stop(tmp_path: Path) -> None:
     best_part = ckpt.load_state(tmp_path / "part", ckpt.BEST)
     assert (best_part.episode, best_part.best_smoothed_return) == \
         (best_whole.episode, best_whole.best_smoothed_return)
+
+
+def test_a_resumed_agent_keeps_the_update_backend_it_was_trained_with(tmp_path: Path) -> None:
+    """native and python round differently: a resume must not switch between them
+    (a plain load takes the machine's backend; tests/agent/test_native_update.py)."""
+    import numpy as np
+
+    from torcs_lab.common.config import AgentConfig
+
+    cfg = AgentConfig.model_validate({"actor_hidden": [8, 8], "critic_hidden": [8, 8],
+                                      "buffer_size": 100})
+    low = np.array([-1.0, 0.0, 0.0], np.float32)
+    high = np.array([1.0, 1.0, 1.0], np.float32)
+    agent = DDPGAgent(5, low, high, cfg, update_impl="python")
+    assert agent.update_backend == "python"
+    agent.save(tmp_path / "a.pt")
+    assert DDPGAgent.load(tmp_path / "a.pt").meta["saved_update_backend"] == "python"
+    from torcs_lab.training.trainer import resume_agent
+
+    again = resume_agent(tmp_path / "a.pt", "cpu")
+    assert again.update_backend == "python"  # even where the native update is built

@@ -125,12 +125,12 @@ def _state(pid: int) -> str:
     return stat[stat.rindex(")") + 2:].split()[0]
 
 
-def _break_torcs(lab: Lab, sig: signal.Signals) -> tuple:
+def _break_torcs(lab: Lab, sig: signal.Signals, **env: str) -> tuple:
     """Freeze the torcs-bin driving the current episode, then (SIGKILL) kill it. It is the
     older one: the next race is launched ahead, when the current one starts, and idles
     until its reset. Frozen first so that a race ending just then (killed by the env at
     its episode's end) is noticed and another one picked."""
-    proc = lab.start_run()
+    proc = lab.start_run(**env)
     wait_for(lambda: episode_count(lab.url) >= 2, what="two episodes")
     time.sleep(0.1)
     before = episodes(lab.url)
@@ -171,7 +171,8 @@ def test_torcs_bin_killed_mid_episode(lab: Lab, reference: list) -> None:
 
 @pytest.mark.parametrize("db_url", ["sqlite"], indirect=True)
 def test_torcs_bin_frozen_past_the_timeout(lab: Lab, reference: list) -> None:
-    before, code, out = _break_torcs(lab, signal.SIGSTOP)
+    # the env's step timeout, 10 s by default: 4 s here to keep the suite short
+    before, code, out = _break_torcs(lab, signal.SIGSTOP, TORCS_LAB_TIMEOUT_S="4")
     assert code == 0, out
     after = assert_done_with_budget(lab.url)
     _lost_one_episode(out, after)

@@ -40,7 +40,8 @@ def test_export_is_small_and_drives_like_the_checkpoint(torcs_robot: None, train
     assert driver.meta.sensors["mask"] == "odd" and driver.builder.dim == 15
     agent = DDPGAgent.load(checkpoint)
     x = np.random.default_rng(0).standard_normal(15).astype(np.float32)
-    np.testing.assert_array_equal(driver.act(x), agent.act(x, explore=False))
+    # the same weights; the agent may act through the native update's own kernels
+    np.testing.assert_allclose(driver.act(x), agent.act(x, explore=False), rtol=1e-5, atol=1e-6)
     # a checkpoint drives too when the run's config says how it observes
     assert load_driver(checkpoint, cfg).builder.dim == make_observation_builder(cfg).dim
     report = drive_agent(driver, "g-track-2", 1, builtin=("berniw", 53.4))

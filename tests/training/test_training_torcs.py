@@ -14,9 +14,10 @@ from typer.testing import CliRunner
 from torcs_lab import db as dbapi
 from torcs_lab.cli import app
 from torcs_lab.common.config import RunConfig
+from torcs_lab.experiments.context import DbRunContext, StopFlag
+from torcs_lab.experiments.folders import prepare_start
 from torcs_lab.experiments.loader import PlannedRun
-from torcs_lab.experiments.queue import claim_next, prepare_start, queue_runs
-from torcs_lab.experiments.runner import DbRunContext, StopFlag
+from torcs_lab.experiments.queue import claim_next, queue_runs
 from torcs_lab.training import checkpoints as ckpt
 from torcs_lab.training.trainer import DDPGTrainer
 

@@ -14,6 +14,7 @@ propagates dQ/da through the critic and builds no critic weight gradients there.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import os
 import random
@@ -379,6 +380,9 @@ class DDPGAgent:
         tmp = path.with_name(path.name + ".tmp")
         st = self.state_dict(include_replay)
         st["meta"] = dict(meta or {})
+        # which backend computed the updates (native and python round differently): a
+        # trainer resuming a run asks ``load`` for the same one, to continue bit for bit
+        st["update_backend"] = self.update_backend
         with open(tmp, "wb") as f:
             torch.save(st, f)
             f.flush()
@@ -387,12 +391,17 @@ class DDPGAgent:
         _fsync_dir(path.parent)
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str], device: str = "cpu") -> DDPGAgent:
+    def load(cls, path: str | os.PathLike[str], device: str = "cpu", *,
+             update_impl: str | None = None) -> DDPGAgent:
         """Restore an agent saved with ``save``; it continues exactly where it stopped
         (bitwise on CPU when the replay buffer was included). Also restores the global
         torch/numpy/python RNG states saved with it. Read with ``weights_only=True``
         (tensors and plain containers only: loading runs no code from the file). A file
-        that is damaged or no agent file raises ``AgentFileError`` (one line)."""
+        that is damaged or no agent file raises ``AgentFileError`` (one line).
+
+        ``update_impl``: the update to continue with (e.g. the ``native`` or ``python``
+        backend the file was trained with, ``agent.meta["saved_update_backend"]``); where it
+        cannot be had here, the file's own setting (the default) is used instead."""
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"checkpoint {path} does not exist")
@@ -405,17 +414,27 @@ class DDPGAgent:
             what = st.get("format") if isinstance(st, dict) else type(st).__name__
             raise AgentFileError(f"checkpoint {path}: format {what!r}, this version reads "
                                  f"{CHECKPOINT_FORMAT}")
+        impl = st.get("update_impl", "fused")
         try:
-            agent = cls(st["obs_dim"], np.asarray(st["action_low"], dtype=np.float32),
-                        np.asarray(st["action_high"], dtype=np.float32),
-                        AgentConfig.model_validate(st["config"]),
-                        output_activations=st["output_activations"], device=device,
-                        seed=st["seed"], update_impl=st.get("update_impl", "fused"))
+            def make(impl: str) -> DDPGAgent:
+                return cls(st["obs_dim"], np.asarray(st["action_low"], dtype=np.float32),
+                           np.asarray(st["action_high"], dtype=np.float32),
+                           AgentConfig.model_validate(st["config"]),
+                           output_activations=st["output_activations"], device=device,
+                           seed=st["seed"], update_impl=impl)
+
+            agent = None
+            if update_impl is not None and update_impl != impl:
+                with contextlib.suppress(RuntimeError, ValueError):  # not to be had here
+                    agent = make(update_impl)
+            if agent is None:
+                agent = make(impl)
             agent.load_state_dict(st)
         except (KeyError, TypeError, ValueError, RuntimeError, AssertionError) as e:
             raise AgentFileError(f"checkpoint {path} is incomplete or does not fit this "
                                  f"agent ({type(e).__name__}: {str(e)[:200]})") from None
         agent.meta = dict(st.get("meta") or {})
+        agent.meta["saved_update_backend"] = str(st.get("update_backend") or "")
         return agent
 
     # ------------------------------------------------------------------ in-memory rollback

@@ -23,7 +23,7 @@ state, so checkpoints move freely between them.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -59,8 +59,14 @@ class Product(NamedTuple):
         return 2 * self.m * self.n * self.k
 
 
+WGRAD_BLOCK_FLOATS = 16384
+"""The native update forms each weight gradient in blocks of whole rows of W of at most this
+many floats (64 KiB), each followed at once by its Adam + target step (``kBlockFloats``)."""
+
+
 def update_products(obs_dim: int, action_dim: int, actor_hidden: Sequence[int],
-                    critic_hidden: Sequence[int], batch: int) -> list[Product]:
+                    critic_hidden: Sequence[int], batch: int,
+                    block_floats: int = WGRAD_BLOCK_FLOATS) -> list[Product]:
     """The matrix products of one fused update, in the order the native update runs them
     (the Python update runs the same ones, some in another order): forward passes of the
     target actor and critic on s', the actor on s, the critic on (s, a), its backward pass
@@ -68,8 +74,8 @@ def update_products(obs_dim: int, action_dim: int, actor_hidden: Sequence[int],
     (the action joins at the critic's second layer), the actor's backward pass.
 
     A linear layer ``out x in`` on ``B`` rows is ``X W^T`` forward (B x out, inner in), ``G^T X``
-    for its weight gradient (out x in, inner B) and ``G W`` for its input gradient (B x in,
-    inner out). The critic's first layer writes into the ``[h1, a]`` concatenation, so its
+    for its weight gradient (out x in, inner B; in blocks of rows, see
+    ``WGRAD_BLOCK_FLOATS``) and ``G W`` for its input gradient (B x in, inner out). The critic's first layer writes into the ``[h1, a]`` concatenation, so its
     output stride is ``h1 + action_dim``; dL/dh1 and dQ/da read column blocks of W2.
     """
     B, A = int(batch), int(action_dim)
@@ -82,8 +88,12 @@ def update_products(obs_dim: int, action_dim: int, actor_hidden: Sequence[int],
     def fwd(rows: int, o: int, i: int, ldc: int, what: str) -> None:
         out.append(Product(False, True, rows, o, i, i, i, ldc, what))
 
-    def wgrad(o: int, i: int, ldi: int, what: str) -> None:
-        out.append(Product(True, False, o, i, B, o, ldi, i, what))
+    def wgrad(o: int, i: int, ldi: int, what: str) -> None:  # in blocks of rows of W
+        rows = max(1, block_floats // i)
+        for r0 in range(0, o, rows):
+            rb = min(rows, o - r0)
+            tag = what if rb == o else f"{what}, rows {r0}-{r0 + rb - 1}"
+            out.append(Product(True, False, rb, i, B, o, ldi, i, tag))
 
     def igrad(i: int, o: int, ldw: int, what: str) -> None:
         out.append(Product(False, False, B, i, o, o, ldw, i, what))
@@ -135,16 +145,25 @@ def update_products(obs_dim: int, action_dim: int, actor_hidden: Sequence[int],
     return out
 
 
-def flatten_parameters(module: nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
+Alloc = Callable[[int], torch.Tensor]  # n -> n float32 zeros
+HUGE_PAGE_MIN = 1 << 16  # floats: flat buffers this large go into huge-page blocks
+
+
+def flatten_parameters(module: nn.Module, alloc: Alloc | None = None
+                       ) -> tuple[torch.Tensor, torch.Tensor]:
     """Re-home ``module``'s parameters as views of one flat tensor; returns (flat, flat_grad).
 
-    ``state_dict``/``load_state_dict`` keep working (they copy into the views).
+    ``state_dict``/``load_state_dict`` keep working (they copy into the views). ``alloc``
+    (CPU only) makes the two flat tensors, e.g. the native module's ``huge_zeros``.
     """
     params = list(module.parameters())
     n = sum(p.numel() for p in params)
     dev = params[0].device
-    flat = torch.empty(n, dtype=torch.float32, device=dev)
-    grad = torch.zeros(n, dtype=torch.float32, device=dev)
+    if alloc is not None and dev.type == "cpu":
+        flat, grad = alloc(n), alloc(n)
+    else:
+        flat = torch.empty(n, dtype=torch.float32, device=dev)
+        grad = torch.zeros(n, dtype=torch.float32, device=dev)
     off = 0
     for p in params:
         k = p.numel()
@@ -199,12 +218,14 @@ class FlatAdam:
 
     def __init__(self, param: torch.Tensor, grad: torch.Tensor, target: torch.Tensor,
                  lr: float, tau: float, weight_decay: float = 0.0,
-                 betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8) -> None:
+                 betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8,
+                 alloc: Alloc | None = None) -> None:
         self.param, self.grad, self.target = param, grad, target
         self.lr, self.tau, self.weight_decay = float(lr), float(tau), float(weight_decay)
         self.betas, self.eps = betas, float(eps)
-        self.m = torch.zeros_like(param)
-        self.v = torch.zeros_like(param)
+        cpu = alloc is not None and param.device.type == "cpu"
+        self.m = alloc(param.numel()) if cpu else torch.zeros_like(param)  # type: ignore[misc]
+        self.v = alloc(param.numel()) if cpu else torch.zeros_like(param)  # type: ignore[misc]
         self.steps = 0
         self._step_t = torch.zeros((), dtype=torch.float32, device=param.device)
         self._fused = True
@@ -270,14 +291,21 @@ class FusedDDPGUpdate:
         self.gamma, self.tau, self.act = float(gamma), float(tau), activation
         self.actor, self.critic = actor, critic
         self.actor_target, self.critic_target = actor_target, critic_target
-        self.actor_flat, self.actor_grad = flatten_parameters(actor)
-        self.critic_flat, self.critic_grad = flatten_parameters(critic)
-        self.actor_t_flat, _ = flatten_parameters(actor_target)
-        self.critic_t_flat, _ = flatten_parameters(critic_target)
+        # the native backend keeps the flat state in 2 MiB-aligned blocks advised for
+        # transparent huge pages (fewer TLB misses over ~7 MB per update)
+        mod = native.load() if backend != "python" else None
+        alloc = None
+        if mod is not None:
+            def alloc(n: int) -> torch.Tensor:  # small networks: not worth a 2 MiB block
+                return mod.huge_zeros(n) if n >= HUGE_PAGE_MIN else torch.zeros(n)
+        self.actor_flat, self.actor_grad = flatten_parameters(actor, alloc)
+        self.critic_flat, self.critic_grad = flatten_parameters(critic, alloc)
+        self.actor_t_flat, _ = flatten_parameters(actor_target, alloc)
+        self.critic_t_flat, _ = flatten_parameters(critic_target, alloc)
         self.actor_opt = FlatAdam(self.actor_flat, self.actor_grad, self.actor_t_flat, actor_lr,
-                                  tau)
+                                  tau, alloc=alloc)
         self.critic_opt = FlatAdam(self.critic_flat, self.critic_grad, self.critic_t_flat,
-                                   critic_lr, tau, weight_decay)
+                                   critic_lr, tau, weight_decay, alloc=alloc)
         self._ag = _grad_views(actor, self.actor_grad)
         self._cg = _grad_views(critic, self.critic_grad)
         self.h1 = critic.l1.out_features
@@ -439,6 +467,13 @@ class FusedDDPGUpdate:
                                              self.actor_opt.steps, self.critic_opt.steps)
         b = buffer.sample(generator)
         return self.step(b.obs, b.action, b.reward, b.next_obs, b.terminated)
+
+    def keep_grads(self, on: bool = True) -> None:
+        """Make the native backend also write the weight gradients into ``actor_grad`` /
+        ``critic_grad`` (for tests; it normally keeps each block of them in cache only, and
+        the flat buffers then hold just the bias and layer norm gradients)."""
+        if self._native is not None:
+            self._native.set_keep_grads(on)  # type: ignore[attr-defined]
 
     def actor_forward_native(self, flat: torch.Tensor, x: torch.Tensor) -> torch.Tensor | None:
         """mu(x) by the native backend for the actor whose flat parameters are ``flat`` (the

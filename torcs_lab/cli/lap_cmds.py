@@ -125,7 +125,7 @@ def _driver_source(engine: Any, run: str | None, agent: Path | None, track: str,
 def _run_source(engine: Any, run: str, track: str, lap_no: int, checkpoint: str, fresh: bool,
                 device: str) -> Any:
     from torcs_lab import db as dbapi
-    from torcs_lab.experiments.queue import run_uid
+    from torcs_lab.experiments.folders import run_uid
     from torcs_lab.training.laps import run_lap
 
     info = dbapi.get_run(engine, run)  # RunNotFoundError (a LookupError) names it

@@ -60,7 +60,7 @@ def runs_cmd(
     in torcs-lab. Reads the runs table only: as fast at a million episodes as at ten.
     """
     from torcs_lab.db import list_runs
-    from torcs_lab.experiments.queue import display_status
+    from torcs_lab.experiments.workers import display_status
 
     engine = open_db(db, write=False)
     runs = list_runs(engine, experiment=experiment, status=status)
@@ -266,10 +266,11 @@ def _print_evaluations(engine: Any, run_ids: list[int], stem: str) -> None:
     periodic = ev["step"].notna()
     last = ev[periodic].groupby("run_id")["step"].transform("max")
     ev = ev[~periodic | (ev["step"] == last.reindex(ev.index))]
-    t = _table(f"{stem}: evaluations (periodic ones: the last point of each run)",
-               ["run", "variant", "seed", "track", "laps",
+    t = _table(f"{stem}: evaluations", ["run", "variant", "seed", "track", "laps",
                                         "m before off-road", "best lap s", "off-road",
                                         "damage", "checkpoint"])
+    if periodic.any():
+        t.caption = "evaluations during training: each run's last point (the figure has all)"
     for r in ev.itertuples():
         t.add_row(
             f"run{r.run_id}",

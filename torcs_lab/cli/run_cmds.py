@@ -49,7 +49,8 @@ def _queue(
     """Queue the runs of ``experiment`` not done yet; prints what it did. Everything it
     was given is checked before anything is queued."""
     from torcs_lab.db.errors import DatabaseError
-    from torcs_lab.experiments.queue import RunRequestError, check_run_request, queue_runs
+    from torcs_lab.experiments.queue import queue_runs
+    from torcs_lab.experiments.requests import RunRequestError, check_run_request
 
     seed_list = parse_seeds(seeds)
     try:

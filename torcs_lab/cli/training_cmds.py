@@ -70,7 +70,7 @@ def evaluate(
     from rich.progress import Progress
 
     from torcs_lab import db as dbapi
-    from torcs_lab.experiments.queue import run_uid
+    from torcs_lab.experiments.folders import run_uid
     from torcs_lab.paths import results_dir
     from torcs_lab.training.checkpoints import CheckpointError
     from torcs_lab.training.evaluate import evaluate_checkpoint, evaluation_figure, run_checkpoint

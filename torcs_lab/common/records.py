@@ -64,9 +64,14 @@ class RunContext(Protocol):
     """What the runner gives a trainer for one run."""
 
     run_id: int
+    run_uid: str
+    """The run's ``runs.uid`` (recorded in, and checked against, its checkpoints); ``""``
+    for a run without a database."""
     checkpoint_dir: Path
     resume: bool
     """True when the run should continue from the latest checkpoint in checkpoint_dir."""
+    lost: bool
+    """True once another worker took the run over: write no more checkpoints."""
 
     def record_episode(self, episode: EpisodeRecord) -> None:
         """Commit one finished episode (also beats the heartbeat)."""
@@ -83,6 +88,9 @@ class RunContext(Protocol):
 
     def heartbeat(self) -> None:
         """Tell the database this worker is alive (cheap; rate-limited by the runner)."""
+
+    def warn(self, message: str) -> None:
+        """A one-line warning for the user (e.g. a checkpoint fallback)."""
 
     def should_stop(self) -> bool:
         """True once the run was cancelled (Ctrl-C, `torcs-lab cancel`): stop soon, cleanly."""

@@ -24,157 +24,22 @@ never touch each other's checkpoints.
 
 from __future__ import annotations
 
-import contextlib
-import hashlib
-import json
-import os
-import shutil
-import socket
-import uuid
 from dataclasses import dataclass, field
-from datetime import UTC, datetime, timedelta
-from pathlib import Path
+from datetime import timedelta
 
-from sqlalchemy import Connection, Engine, and_, delete, select, update
+from sqlalchemy import Connection, Engine, and_, select, update
 from sqlalchemy.orm import Session
 
-from torcs_lab.db.engine import sqlite_path
-from torcs_lab.db.episodes import delete_episodes_from
-from torcs_lab.db.errors import mask_url
-from torcs_lab.db.models import Evaluation, Experiment, Run, new_run_uid, utcnow
+from torcs_lab.db.models import Experiment, Run, new_run_uid, utcnow
+from torcs_lab.experiments.folders import is_local, run_folder_name, runs_root
 from torcs_lab.experiments.loader import PlannedRun
-from torcs_lab.paths import results_dir
+from torcs_lab.experiments.workers import default_stale_s, worker_state
 
 DEFAULT_MAX_ATTEMPTS = 3
-ENV_STALE_S = "TORCS_LAB_STALE_S"
-DEFAULT_STALE_S = 120.0
-OWNER_FILE = "run.json"  # torcs_lab.training.checkpoints.OWNER_FILE
 
-
-def default_stale_s() -> float:
-    """Seconds without a heartbeat after which a run of another machine counts as dead."""
-    try:
-        return float(os.environ.get(ENV_STALE_S, DEFAULT_STALE_S))
-    except ValueError:
-        return DEFAULT_STALE_S
-
-
-def _is_local(engine: Engine) -> bool:
-    """SQLite: every worker is on this machine, so run folders can be fixed at queue time."""
-    return sqlite_path(engine.url) is not None
-
-
-def runs_root(engine: Engine) -> Path:
-    """Where run folders go: ``runs/`` next to a SQLite file, else ``results/runs``."""
-    path = sqlite_path(engine.url)
-    return (path.parent if path is not None else results_dir()).resolve() / "runs"
-
-
-def run_folder_name(run_id: int, uid: str) -> str:
-    """``run12-3f9a0c1d2e4b``: the run's name (for people) and its uid (unique)."""
-    return f"run{run_id}-{uid[:12]}"
 
 
 # --------------------------------------------------------------------------- workers
-
-
-@dataclass(frozen=True)
-class WorkerRef:
-    host: str
-    pid: int
-    space: str  # "" for ids written before this format
-
-
-def process_space() -> str:
-    """Which process-id space this process lives in: boot id + pid namespace, hashed.
-    Two processes with the same space see each other's pids."""
-    parts = []
-    for path in ("/proc/sys/kernel/random/boot_id",):
-        with contextlib.suppress(OSError):
-            parts.append(Path(path).read_text().strip())
-    with contextlib.suppress(OSError):
-        parts.append(os.readlink("/proc/self/ns/pid"))
-    parts.append(socket.gethostname())
-    return hashlib.sha1("|".join(parts).encode()).hexdigest()[:8]
-
-
-def new_worker_id() -> str:
-    return f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}:{process_space()}"
-
-
-def parse_worker_id(worker_id: str | None) -> WorkerRef | None:
-    if not worker_id:
-        return None
-    parts = worker_id.rsplit(":", 3)
-    if len(parts) == 4 and parts[1].isdigit():
-        return WorkerRef(parts[0], int(parts[1]), parts[3])
-    parts = worker_id.rsplit(":", 2)  # host:pid:random (before the space was added)
-    if len(parts) == 3 and parts[1].isdigit():
-        return WorkerRef(parts[0], int(parts[1]), "")
-    return None
-
-
-def _proc_start_epoch(pid: int) -> float | None:
-    """When process ``pid`` started (seconds since the epoch); None if unknown."""
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-        ticks = int(stat[stat.rindex(")") + 2:].split()[19])
-        btime = next(int(line.split()[1]) for line in Path("/proc/stat").read_text()
-                     .splitlines() if line.startswith("btime "))
-        return btime + ticks / os.sysconf("SC_CLK_TCK")
-    except (OSError, ValueError, StopIteration, IndexError):
-        return None
-
-
-def _proc_is_zombie(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-        return stat[stat.rindex(")") + 2:].split()[0] in ("Z", "X")
-    except (OSError, ValueError, IndexError):
-        return False
-
-
-def worker_state(worker_id: str | None, started: datetime | None = None) -> str:
-    """``alive`` / ``dead`` for a worker of this machine (its process is there or gone,
-    or its pid now belongs to a process started after the run was claimed); ``unknown``
-    for a worker of another machine (only its heartbeat can tell)."""
-    ref = parse_worker_id(worker_id)
-    if ref is None or ref.host != socket.gethostname():
-        return "unknown"
-    if ref.space and ref.space != process_space():
-        return "unknown"  # same host name, but another machine or container
-    if ref.pid == os.getpid():
-        return "alive"
-    try:
-        os.kill(ref.pid, 0)
-    except ProcessLookupError:
-        return "dead"
-    except PermissionError:
-        pass  # exists, someone else's
-    except OSError:
-        return "unknown"
-    if _proc_is_zombie(ref.pid):
-        return "dead"
-    if started is not None:
-        began = _proc_start_epoch(ref.pid)
-        claimed = started.replace(tzinfo=UTC).timestamp()
-        if began is not None and began > claimed + 2.0:
-            return "dead"  # the pid was reused by a newer process
-    return "alive"
-
-
-def display_status(status: str, worker_id: str | None, started: datetime | None,
-                   heartbeat: datetime | None, stale_after_s: float | None = None) -> str:
-    """The status to show: ``stale`` for a run still marked running whose worker is gone
-    (its process, on this machine) or silent for ``stale_after_s`` (any machine)."""
-    if status != "running":
-        return status
-    if worker_state(worker_id, started) == "dead":
-        return "stale"
-    limit = default_stale_s() if stale_after_s is None else stale_after_s
-    if heartbeat is not None and utcnow() - heartbeat > timedelta(seconds=limit):
-        return "stale"
-    return status
 
 
 # --------------------------------------------------------------------------- queue
@@ -228,7 +93,7 @@ def queue_runs(
     """
     result = QueueResult()
     root = runs_root(engine)
-    local = _is_local(engine)
+    local = is_local(engine)
     stale = default_stale_s() if stale_after_s is None else stale_after_s
     cutoff = utcnow() - timedelta(seconds=stale)
     with Session(engine, expire_on_commit=False) as s, s.begin():
@@ -456,77 +321,6 @@ def finish_run(
         return _update_owned(conn, run_id, worker_id, values)
 
 
-class CheckpointFolderError(RuntimeError):
-    """A run's checkpoint folder holds another run's files (never deleted)."""
-
-
-def _owner(path: Path) -> dict[str, object] | None:
-    try:
-        data = json.loads((path / OWNER_FILE).read_text())
-    except (OSError, ValueError):
-        return None
-    return data if isinstance(data, dict) else None
-
-
-def _write_owner(path: Path, run_id: int, uid: str, engine: Engine) -> None:
-    if (path / OWNER_FILE).is_file():
-        return
-    data = {"run": f"run{run_id}", "run_uid": uid, "database": mask_url(engine.url),
-            "created": utcnow().isoformat(timespec="seconds")}
-    tmp = path / f".{OWNER_FILE}.tmp"
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path / OWNER_FILE)
-
-
-def prepare_start(engine: Engine, run_id: int, resume: bool) -> Path:
-    """Before training: the run's checkpoint folder, made and marked as the run's. When not
-    resuming (a restart from scratch) drop what an earlier attempt left: its episodes,
-    periodic evaluations and checkpoints, but only in a folder that is this run's own
-    (a legacy ``runs/run<ID>`` folder may be another database's: it is left alone and the
-    run moves to its own folder)."""
-    with engine.begin() as conn:
-        cdir, uid = conn.execute(
-            select(Run.checkpoint_dir, Run.uid).where(Run.id == run_id)).one()
-        if not uid:
-            uid = new_run_uid()
-            conn.execute(update(Run).where(Run.id == run_id).values(uid=uid))
-        own = runs_root(engine) / run_folder_name(run_id, uid)
-        if not cdir:
-            cdir = str(own)
-        elif not resume:
-            cdir = str(own)  # from scratch: always in its own folder
-        elif not _is_local(engine) and not Path(cdir).is_dir():
-            cdir = str(own)  # its checkpoints are on another machine: none here
-        conn.execute(update(Run).where(Run.id == run_id).values(checkpoint_dir=cdir))
-        if not resume:
-            with Session(bind=conn) as s:
-                delete_episodes_from(s, run_id, 0)
-                s.execute(delete(Evaluation).where(Evaluation.run_id == run_id,
-                                                   Evaluation.step.is_not(None)))
-                s.flush()
-    path = Path(cdir)
-    mine = path.name == run_folder_name(run_id, uid)
-    owner = _owner(path) if path.is_dir() else None
-    if owner is not None and owner.get("run_uid") not in (None, uid):
-        raise CheckpointFolderError(
-            f"checkpoint folder {path} belongs to another run ({owner.get('run')} of "
-            f"{owner.get('database')}): not touching it")
-    if not resume and path.exists():
-        if not mine:  # never happens (from scratch means its own folder); be safe anyway
-            raise CheckpointFolderError(f"not deleting {path}: it is not run{run_id}'s folder")
-        shutil.rmtree(path)
-    path.mkdir(parents=True, exist_ok=True)
-    if mine:
-        _write_owner(path, run_id, uid, engine)
-    return path
-
-
-def run_uid(engine: Engine, run_id: int) -> str | None:
-    """The run's ``runs.uid`` (None for a run that has none yet)."""
-    with engine.connect() as conn:
-        return conn.scalar(select(Run.uid).where(Run.id == run_id))
-
-
 def cancel_run(engine: Engine, run_id: int) -> str:
     """Cancel a run: a queued one at once; a running one is asked to stop (its worker
     notices at the next heartbeat). Returns what happened, for the CLI."""
@@ -550,44 +344,3 @@ def cancel_run(engine: Engine, run_id: int) -> str:
 # --------------------------------------------------------------------------- input checks
 
 
-class RunRequestError(ValueError):
-    """Bad input to `run`/`queue`/`worker`, found before anything is queued."""
-
-
-def check_run_request(*, workers: int | None = None, seeds: list[int] | None = None,
-                      steps: int | None = None, device: str | None = None,
-                      db_url: str | None = None, max_attempts: int | None = None,
-                      stale_after_s: float | None = None) -> None:
-    """Validate what a command was given before it queues or trains anything; raises
-    ``RunRequestError`` (or the database's ``DatabaseUrlError``) with one line."""
-    if workers is not None and workers < 1:
-        raise RunRequestError(f"--workers {workers}: need at least 1 worker process")
-    if seeds is not None:
-        if not seeds:
-            raise RunRequestError("--seeds: give at least one seed")
-        bad = [s for s in seeds if s < 0]
-        if bad:
-            raise RunRequestError(f"--seeds: seeds are non-negative integers, got {bad[0]}")
-        dup = sorted({s for s in seeds if seeds.count(s) > 1})
-        if dup:
-            raise RunRequestError(f"--seeds: seed {dup[0]} is given twice")
-    if steps is not None and steps <= 0:
-        raise RunRequestError(f"--steps {steps}: must be a positive number of control steps")
-    if device is not None:
-        if device not in ("cpu", "cuda", "auto") and not device.startswith("cuda:"):
-            raise RunRequestError(f"--device {device!r}: allowed: cpu, cuda, auto")
-        if device.startswith("cuda"):
-            from torcs_lab.agent.ddpg import resolve_device  # imports torch: only for cuda
-
-            try:
-                resolve_device(device)
-            except ValueError as e:
-                raise RunRequestError(f"--device {device}: {e}") from None
-    if max_attempts is not None and max_attempts < 1:
-        raise RunRequestError(f"--max-attempts {max_attempts}: must be at least 1")
-    if stale_after_s is not None and not stale_after_s > 0:
-        raise RunRequestError(f"--stale-after {stale_after_s}: must be a positive number of "
-                              "seconds")
-    from torcs_lab.db.engine import check_db_url
-
-    check_db_url(db_url)

@@ -9,6 +9,7 @@ as one JSON line; ``stop_after_episodes`` / ``request_stop()`` make
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -22,6 +23,8 @@ class LocalRunContext:
     checkpoint_dir: Path
     resume: bool = False
     run_id: int = 0
+    run_uid: str = ""
+    lost: bool = False
     episodes_file: Path | None = None
     stop_after_episodes: int | None = None
     episodes: list[EpisodeRecord] = field(default_factory=list)
@@ -51,6 +54,9 @@ class LocalRunContext:
 
     def heartbeat(self) -> None:
         self.heartbeats += 1
+
+    def warn(self, message: str) -> None:
+        warnings.warn(message, RuntimeWarning, stacklevel=3)
 
     def should_stop(self) -> bool:
         return self._stop

@@ -29,7 +29,6 @@ from __future__ import annotations
 import copy
 import math
 import time
-import warnings
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -112,10 +111,22 @@ def make_agent(config: RunConfig, obs_dim: int, device: str) -> Any:
                      output_activations=OUTPUT_ACTIVATIONS, device=device, seed=config.seed)
 
 
-def load_agent(path: Path, device: str) -> Any:
+def load_agent(path: Path, device: str, update_impl: str | None = None) -> Any:
     from torcs_lab.agent import DDPGAgent
 
-    return DDPGAgent.load(path, device)
+    return DDPGAgent.load(path, device, update_impl=update_impl)
+
+
+def resume_agent(path: Path, device: str) -> Any:
+    """``load_agent`` for a resume: with the update backend the run was trained with
+    (native and python round differently; a resume is meant to be bit for bit)."""
+    from torcs_lab.agent import DDPGAgent
+
+    first = DDPGAgent.load(path, device)
+    saved = str(first.meta.get("saved_update_backend") or "")
+    if saved in ("native", "python") and first.update_backend != saved:
+        return DDPGAgent.load(path, device, update_impl=saved)
+    return first
 
 
 def make_observation_builder(config: RunConfig) -> Any:
@@ -181,13 +192,13 @@ class DDPGTrainer:
         warning); None (with a warning) when the folder has neither. A checkpoint of
         another run or config is refused; only damaged ones left is an error."""
         cdir = ctx.checkpoint_dir
-        name = f"run{ctx.run_id}" if getattr(ctx, "run_id", 0) else None
+        name = f"run{ctx.run_id}" if ctx.run_id else None
         problems: list[tuple[str, ckpt.CheckpointError]] = []
         for which in (ckpt.LATEST, ckpt.PREVIOUS):
             try:
                 agent, state = ckpt.read_checkpoint(
                     cdir, which, run_uid=uid or None, config_hash=config.config_hash(),
-                    run_name=name, loader=load_agent, device=device)
+                    run_name=name, loader=resume_agent, device=device)
             except ckpt.CheckpointMismatch as e:
                 raise ckpt.CheckpointMismatch(f"cannot resume: {e}") from None
             except ckpt.CheckpointError as e:
@@ -200,6 +211,13 @@ class DDPGTrainer:
             if uid and not state.run_uid:
                 _warn(ctx, f"checkpoint {ckpt.agent_path(cdir, which)} was written before "
                       "checkpoints recorded their run's id: checked by config hash only")
+            saved = str((getattr(agent, "meta", None) or {}).get("saved_update_backend") or "")
+            now = str(getattr(agent, "update_backend", "") or "")
+            if saved and now and saved != now:
+                _warn(ctx, f"the run was trained with the {saved} update and this resume "
+                      f"computes it with the {now} one (is the native update built? make "
+                      "native): the episodes from here on are not bit for bit those of an "
+                      "uninterrupted run")
             return agent, state
         damaged = [e for _w, e in problems if isinstance(e, ckpt.CheckpointDamaged)]
         if damaged:
@@ -215,7 +233,7 @@ class DDPGTrainer:
         ``checkpoint_every`` episodes and at the run's end) also consider ``best``; the
         extra one written when a run is stopped does not, so that a stopped and resumed
         run keeps the same ``best`` as an uninterrupted one."""
-        if getattr(ctx, "lost", False):
+        if ctx.lost:
             return  # the run was taken over by another worker: the folder is theirs now
         state.track_rng = rng.bit_generator.state
         state.run_uid = state.run_uid or _run_uid(ctx)
@@ -449,18 +467,12 @@ class _ProgressBar:
 
 
 def _run_uid(ctx: RunContext) -> str:
-    """The run's ``runs.uid`` (the runner's context has it; standalone contexts do not)."""
-    return str(getattr(ctx, "run_uid", "") or "")
+    """The run's ``runs.uid`` (``""`` for a standalone run)."""
+    return ctx.run_uid or ""
 
 
 def _warn(ctx: RunContext, message: str) -> None:
-    """A one-line warning for the user: through the runner (``ctx.warn``) or Python's
-    warnings for standalone contexts."""
-    warn = getattr(ctx, "warn", None)
-    if callable(warn):
-        warn(message)
-    else:
-        warnings.warn(message, RuntimeWarning, stacklevel=3)
+    ctx.warn(message)
 
 
 def _mean(values: Any) -> float | None:

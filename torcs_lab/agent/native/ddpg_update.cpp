@@ -22,6 +22,7 @@
 #include <ATen/Parallel.h>
 
 #include <dlfcn.h>
+#include <sys/mman.h>
 #if defined(__x86_64__)
 #include <immintrin.h>
 #endif
@@ -315,6 +316,8 @@ TL_CLONES void adam_target_generic(float* __restrict p, const float* __restrict 
 
 #if defined(__x86_64__) && defined(__GNUC__) && !defined(TL_NO_CLONES)
 #define TL_X86_KERNELS 1
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"  // GCC 12's own _mm512_undefined_ps
 
 __attribute__((target("avx512f"))) void adam_target_avx512(float* p, const float* g, float* m,
                                                            float* v, float* t, int64_t n,
@@ -381,6 +384,7 @@ __attribute__((target("avx2,fma"))) void adam_target_avx2(float* p, const float*
     _mm256_maskstore_ps(t + i, k, ti);
   }
 }
+#pragma GCC diagnostic pop
 #endif
 
 using adam_fn = void (*)(float*, const float*, float*, float*, float*, int64_t, AdamCoef);
@@ -413,7 +417,9 @@ std::string adam_kernel() {
 // Row (or column) blocks of an elementwise pass on the intra-op threads when there is enough
 // work to pay for it (each row's arithmetic is the same whatever the split, so results do
 // not depend on the thread count).
-constexpr int64_t kMinElemsPerTask = 4096;
+constexpr int64_t kMinElemsPerTask = 1 << 16;  // batch 32: serial (a region costs more)
+constexpr int64_t kAdamGrain = 8192;  // floats per Adam task with several threads
+constexpr int64_t kBlockFloats = 16384;  // weight-gradient block (64 KiB: stays in L2)
 
 template <typename F>
 void par_blocks(int64_t count, int64_t width, const F& f) {
@@ -670,6 +676,10 @@ class Update {
     return at::from_blob(fa_.a, {n, adim_}, at::TensorOptions().dtype(at::kFloat)).clone();
   }
 
+  // Also write the weight gradients into the flat gradient buffers (tests compare them; the
+  // update itself keeps them in a cache-sized block).
+  void set_keep_grads(bool on) { keep_grads_ = on; }
+
   // Record the products of the following steps (for the floor and its test).
   void set_recording(bool on) {
     log_.clear();
@@ -732,15 +742,31 @@ class Update {
     return c;
   }
 
-  void adam(Net& n, const Lin& l, const AdamCoef& c) {
-    const int64_t begin = l.w, len = l.end - l.w;
+  // Adam + target on [begin, begin + len) of network n, gradient from g.
+  void adam_range(Net& n, int64_t begin, int64_t len, const float* g, const AdamCoef& c) {
     const bool prof = g_prof.on;
     const auto t0 = prof ? Clock::now() : Clock::time_point();
-    at::parallel_for(0, len, 32768, [&](int64_t b, int64_t e) {
-      adam_target(n.P + begin + b, n.G + begin + b, n.M + begin + b, n.V + begin + b,
-                  n.T + begin + b, e - b, c);
+    at::parallel_for(0, len, kAdamGrain, [&](int64_t b, int64_t e) {
+      adam_target(n.P + begin + b, g + b, n.M + begin + b, n.V + begin + b, n.T + begin + b,
+                  e - b, c);
     });
     if (prof) g_prof.adam += since(t0);
+  }
+
+  // The weight gradient gZ^T X of layer l and its Adam + target step, in blocks of rows of W
+  // small enough to stay in cache between the product that makes them and the Adam pass that
+  // uses them: the weight gradient never goes to memory (unless keep_grads, for tests).
+  // Then the bias (and layer norm) part of the layer's segment, whose gradients are in G.
+  void wgrad_adam(Net& n, const Lin& l, const float* gz, const float* x, int64_t ldx,
+                  const AdamCoef& c) {
+    const int64_t rows = std::max<int64_t>(1, kBlockFloats / l.in);
+    for (int64_t r0 = 0; r0 < l.out; r0 += rows) {
+      const int64_t rb = std::min(rows, l.out - r0), off = l.w + r0 * l.in;
+      float* dst = keep_grads_ ? n.G + off : scratch_;
+      gemm(true, false, rb, l.in, batch_, 1.0f, gz + r0, l.out, x, ldx, 0.0f, dst, l.in);
+      adam_range(n, off, rb * l.in, dst, c);
+    }
+    adam_range(n, l.b, l.end - l.b, n.G + l.b, c);
   }
 
   float* take(int64_t n) {  // carve a 64-byte aligned block out of the workspace
@@ -803,6 +829,7 @@ class Update {
     add(B * maxw);
     add(B * adim_);  // ga
     add(B * adim_);  // go
+    add(kBlockFloats + 1024);  // weight-gradient block
     work_ = at::empty({need + 16}, at::TensorOptions().dtype(at::kFloat));
     cursor_ = align(work_.data_ptr<float>());
     bind_actor(ta_, B);
@@ -824,6 +851,7 @@ class Update {
     g2_ = take(B * maxw);
     ga_ = take(B * adim_);
     go_ = take(B * adim_);
+    scratch_ = take(kBlockFloats + 1024);
     batch_ = B;
   }
 
@@ -913,9 +941,8 @@ class Update {
     const Lin& o = cout_;
     gemm(false, false, B, hl, 1, 1.0f, gq_, 1, n.P + o.w, hl, 0.0f, gcur, hl);
     if (weight_grads) {
-      gemm(true, false, 1, hl, B, 1.0f, gq_, 1, last, hl, 0.0f, n.G + o.w, hl);
       colsum_par(gq_, 1, B, 1, n.G + o.b);
-      adam(n, o, c);
+      wgrad_adam(n, o, gq_, last, hl, c);
     }
     act_backward_par(gcur, hl, last, hl, B, hl, act_);
     for (size_t k = nl - 1; k >= 1; --k) {
@@ -932,9 +959,8 @@ class Update {
         return;
       }
       if (weight_grads) {
-        gemm(true, false, l.out, l.in, B, 1.0f, gcur, l.out, in, l.in, 0.0f, n.G + l.w, l.in);
         colsum_par(gcur, l.out, B, l.out, n.G + l.b);
-        adam(n, l, c);
+        wgrad_adam(n, l, gcur, in, l.in, c);
       }
       const float* h_in = k == 1 ? oc_.c : oc_.h[k - 1];
       const int64_t w_in = k == 1 ? h1 : l.in, ld_in = k == 1 ? wc : l.in;
@@ -942,9 +968,8 @@ class Update {
       std::swap(gcur, gnext);
     }
     const Lin& l1 = cl_[0];  // weight_grads only: gcur is dL/dz1
-    gemm(true, false, h1, obs_, B, 1.0f, gcur, h1, s, obs_, 0.0f, n.G + l1.w, obs_);
     colsum_par(gcur, h1, B, h1, n.G + l1.b);
-    adam(n, l1, c);
+    wgrad_adam(n, l1, gcur, s, obs_, c);
   }
 
   // From dL/da (ga_) through the output head and the actor (buffers oa_); Adam + target per
@@ -964,9 +989,8 @@ class Update {
     float* gcur = g1_;
     float* gnext = g2_;
     gemm(false, false, B, hl, adim_, 1.0f, go_, adim_, n.P + o.w, hl, 0.0f, gcur, hl);
-    gemm(true, false, adim_, hl, B, 1.0f, go_, adim_, oa_.h[L - 1], hl, 0.0f, n.G + o.w, hl);
     colsum_par(go_, adim_, B, adim_, n.G + o.b);
-    adam(n, o, c);
+    wgrad_adam(n, o, go_, oa_.h[L - 1], hl, c);
     for (size_t ii = L; ii-- > 0;) {
       const Lin& l = al_[ii];
       act_backward_par(gcur, l.out, oa_.h[ii], l.out, B, l.out, act_);
@@ -977,9 +1001,8 @@ class Update {
         gemm(false, false, B, l.in, l.out, 1.0f, gcur, l.out, n.P + l.w, l.in, 0.0f, gnext,
              l.in);
       const float* in = ii == 0 ? s : oa_.h[ii - 1];
-      gemm(true, false, l.out, l.in, B, 1.0f, gcur, l.out, in, l.in, 0.0f, n.G + l.w, l.in);
       colsum_par(gcur, l.out, B, l.out, n.G + l.b);
-      adam(n, l, c);
+      wgrad_adam(n, l, gcur, in, l.in, c);
       std::swap(gcur, gnext);
     }
   }
@@ -1025,7 +1048,8 @@ class Update {
   std::vector<at::Tensor> batch_in_;
   CriticBufs tc_, oc_;
   float *y_ = nullptr, *gq_ = nullptr, *g1_ = nullptr, *g2_ = nullptr, *ga_ = nullptr,
-        *go_ = nullptr;
+        *go_ = nullptr, *scratch_ = nullptr;
+  bool keep_grads_ = false;
   bool recording_ = false;
   std::vector<Product> log_;
 };
@@ -1085,6 +1109,23 @@ std::tuple<int64_t, double, double, double, std::vector<double>> profile() {
   return {g_prof.steps, g_prof.total, g_prof.gemm, g_prof.adam, g_prof.per_product};
 }
 
+// n float32 zeros in their own 2 MiB-aligned block advised for transparent huge pages
+// (Linux; elsewhere plain aligned memory). The tensor's storage is exactly n floats.
+at::Tensor huge_zeros(int64_t n) {
+  TORCH_CHECK(n > 0, "huge_zeros: n must be > 0");
+  constexpr size_t kHuge = size_t(2) << 20;
+  const size_t bytes = static_cast<size_t>(n) * sizeof(float);
+  const size_t size = (bytes + kHuge - 1) / kHuge * kHuge;
+  void* p = nullptr;
+  TORCH_CHECK(posix_memalign(&p, kHuge, size) == 0, "huge_zeros: out of memory");
+#ifdef MADV_HUGEPAGE
+  madvise(p, size, MADV_HUGEPAGE);
+#endif
+  std::memset(p, 0, size);
+  return at::from_blob(p, {n}, [](void* q) { std::free(q); },
+                       at::TensorOptions().dtype(at::kFloat));
+}
+
 std::string gemm_backend() { return sgemm() != nullptr ? "sgemm_" : "aten"; }
 
 // Route the products through at::mm_out instead of sgemm_ (tests: the fallback's maths).
@@ -1107,6 +1148,7 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
       .def("actor", &Update::actor)
       .def("step_recorded", &Update::step_recorded)
       .def("set_recording", &Update::set_recording)
+      .def("set_keep_grads", &Update::set_keep_grads)
       .def("products", &Update::products);
   m.def("time_gemm", &time_gemm, py::arg("ta"), py::arg("tb"), py::arg("m"), py::arg("n"),
         py::arg("k"), py::arg("lda"), py::arg("ldb"), py::arg("ldc"), py::arg("beta") = 0.0,
@@ -1116,7 +1158,9 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("gemm_backend", &gemm_backend);
   m.def("use_aten_gemm", &use_aten_gemm);
   m.def("adam_kernel", &adam_kernel);
+  m.def("huge_zeros", &huge_zeros);
   m.def("set_profiling", &set_profiling);
   m.def("profile", &profile);
   m.attr("ABI_VERSION") = 1;
+  m.attr("WGRAD_BLOCK_FLOATS") = kBlockFloats;
 }
