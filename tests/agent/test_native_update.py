@@ -209,6 +209,7 @@ def test_native_off_switch_and_status(monkeypatch: pytest.MonkeyPatch) -> None:
 def test_a_stale_build_is_refused(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     """A module built from other sources or for another torch is not loaded."""
     monkeypatch.setenv("TORCS_LAB_CACHE", str(tmp_path))
+    monkeypatch.delenv("TORCS_LAB_NATIVE", raising=False)
     native.reset()
     try:
         ok, why = native.status()
@@ -228,6 +229,21 @@ def test_a_stale_build_is_refused(monkeypatch: pytest.MonkeyPatch, tmp_path: Pat
     finally:
         monkeypatch.undo()
         native.reset()
+
+
+@needs_native
+def test_native_update_on_two_threads() -> None:
+    """With two intra-op threads (MKL threads, Adam tasks, weight-gradient blocks per thread)
+    the update is the one-thread update to float rounding."""
+    cfg = AgentConfig(batch_size=32, buffer_size=400, warmup_steps=32)
+    kw = dict(output_activations=OUTPUT_ACTIVATIONS, seed=4, update_impl="native")
+    one = DDPGAgent(OBS, LOW, HIGH, cfg, **kw)
+    _, m_one, _ = run(one, StandInEnv(5), 50)
+    torch.set_num_threads(2)  # the conftest fixture puts 1 back
+    two = DDPGAgent(OBS, LOW, HIGH, cfg, **kw)
+    _, m_two, _ = run(two, StandInEnv(5), 50)
+    np.testing.assert_allclose(_metrics(m_two), _metrics(m_one), rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(_flat_params(two), _flat_params(one), rtol=1e-4, atol=1e-6)
 
 
 @needs_native

@@ -12,12 +12,15 @@ Same maths as the autograd version in ``ddpg.py`` (a test checks they agree), bu
   ``lerp_`` per network.
 
 ``backend``: ``native`` runs the whole update as one call of the C++ extension
-(``torcs_lab.agent.native``, built by ``make native``): the same products through MKL's sgemm
-into preallocated buffers, plain loops for everything else, and Adam + soft target update as
-one pass per layer while its gradient is still in cache. ``python`` is the update below (about
-70 torch ops per update; on CUDA and wherever the extension is not built). ``auto`` (default)
-is ``native`` when it can be, else ``python``. Both use the same flat buffers and optimiser
-state, so checkpoints move freely between them.
+(``torcs_lab.agent.native``, built by ``make native``; ``native/ddpg_update.cpp``): the same
+products (``update_products``) through MKL's sgemm into preallocated buffers, plain loops for
+everything else, each weight gradient formed in cache-sized blocks of rows with the Adam +
+soft target step of each block right after it (so those gradients never reach the flat
+gradient buffer, unless ``keep_grads``). ``python`` is the update below (about 70 torch ops
+per update; on CUDA and wherever the extension is not built). ``auto`` (default) is
+``native`` when it can be, else ``python``. Both use the same flat buffers and optimiser
+state, so checkpoints move between them (the two round differently: a run continues bit
+for bit only on the backend it was trained with).
 """
 
 from __future__ import annotations
@@ -73,10 +76,11 @@ def update_products(obs_dim: int, action_dim: int, actor_hidden: Sequence[int],
     with weight gradients, the updated critic on (s, mu(s)), its backward pass to dQ/da only
     (the action joins at the critic's second layer), the actor's backward pass.
 
-    A linear layer ``out x in`` on ``B`` rows is ``X W^T`` forward (B x out, inner in), ``G^T X``
-    for its weight gradient (out x in, inner B; in blocks of rows, see
-    ``WGRAD_BLOCK_FLOATS``) and ``G W`` for its input gradient (B x in, inner out). The critic's first layer writes into the ``[h1, a]`` concatenation, so its
-    output stride is ``h1 + action_dim``; dL/dh1 and dQ/da read column blocks of W2.
+    A linear layer ``out x in`` on ``B`` rows is ``X W^T`` forward (B x out, inner in),
+    ``G^T X`` for its weight gradient (out x in, inner B; in blocks of rows, see
+    ``WGRAD_BLOCK_FLOATS``) and ``G W`` for its input gradient (B x in, inner out). The
+    critic's first layer writes into the ``[h1, a]`` concatenation, so its output stride is
+    ``h1 + action_dim``; dL/dh1 and dQ/da read column blocks of W2.
     """
     B, A = int(batch), int(action_dim)
     ah, ch = [int(h) for h in actor_hidden], [int(h) for h in critic_hidden]
@@ -339,8 +343,8 @@ class FusedDDPGUpdate:
                   *(lin.out_features for lin in self._rest[id(c)])]
         ao, co = self.actor_opt, self.critic_opt
         return mod.Update(
-            a.out.in_features if not layers else layers[0].lin.in_features,
-            a.out.out_features, [la.lin.out_features for la in layers], hidden,
+            layers[0].lin.in_features, a.out.out_features,
+            [la.lin.out_features for la in layers], hidden,
             native.ACTIVATION_CODES[self.act], bool(norms), eps.pop() if eps else 1e-5,
             [self.actor_flat, self.actor_grad, ao.m, ao.v, self.actor_t_flat],
             [self.critic_flat, self.critic_grad, co.m, co.v, self.critic_t_flat],

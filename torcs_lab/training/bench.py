@@ -7,7 +7,8 @@ the simulator and the trainer's bookkeeping cost on top of the learning.
 
 One measurement is a real ``DDPGTrainer.train`` in a fresh process (one torch
 thread) on a real ``TorcsEnv``: paper networks, batch 32, a small warm-up, one
-gradient update per environment step. The rate counts the steps after the first
+gradient update per environment step (run while TORCS simulates that step: the
+trainer's overlap). The rate counts the steps after the first
 update (env step + action + reward + replay write + one update each), so the
 warm-up does not flatter it. ``--runs K`` starts K such processes at once
 (behind a barrier) and reports their summed steps over the common wall time.

@@ -120,7 +120,8 @@ void aten_gemm(bool ta, bool tb, int64_t m, int64_t n, int64_t k, float alpha, c
 }
 
 // Row-major C = alpha op(A) op(B) + beta C. A row-major matrix is its transpose in column-major
-// order, so this is the column-major C^T = op(B)^T op(A)^T with the operands swapped.
+// order, so this is the column-major C^T = op(B)^T op(A)^T with the operands swapped. Called
+// inside a parallel region (the weight-gradient blocks), MKL runs on that one thread.
 void gemm(bool ta, bool tb, int64_t m, int64_t n, int64_t k, float alpha, const float* a,
           int64_t lda, const float* b, int64_t ldb, float beta, float* c, int64_t ldc) {
   if (g_log != nullptr) g_log->push_back({ta, tb, m, n, k, lda, ldb, ldc});
@@ -572,7 +573,7 @@ class Update {
     check_input(reward, B, 1, "reward");
     check_input(next_obs, B, obs_, "next_obs");
     check_input(terminated, B, 1, "terminated");
-    if (B != batch_) allocate(B);
+    if (B != batch_ || at::get_num_threads() > scratch_threads_) allocate(B);
     const float* s = obs.data_ptr<float>();
     const float* a = action.data_ptr<float>();
     const float* r = reward.data_ptr<float>();
@@ -580,17 +581,36 @@ class Update {
     const float* done = terminated.data_ptr<float>();
     const AdamCoef ca = coef(an_, actor_step), cc = coef(cn_, critic_step);
 
-    // TD target from the target networks
-    actor_forward(an_.T, s2, ta_);
-    critic_forward(cn_.T, s2, ta_.a, tc_);
-    for (int64_t b = 0; b < B; ++b) y_[b] = r[b] + gamma_ * ((1.0f - done[b]) * tc_.q[b]);
-
-    // mu(s) for the actor step now (the actor does not change before its own step), so
-    // that the updated critic's forward pass follows its Adam step while it is in cache
-    actor_forward(an_.P, s, oa_);
+    // Two independent chains of forward passes: the TD target from the target networks, and
+    // mu(s) (for the actor step: the actor does not change before its own step; done now so
+    // that the updated critic's forward pass follows its Adam step while it is in cache) with
+    // Q(s, a). With several threads each chain runs on its own thread (its products on that
+    // one thread) instead of every product split over the threads.
+    auto target_chain = [&] {
+      actor_forward(an_.T, s2, ta_);
+      critic_forward(cn_.T, s2, ta_.a, tc_);
+      for (int64_t b = 0; b < B; ++b) y_[b] = r[b] + gamma_ * ((1.0f - done[b]) * tc_.q[b]);
+    };
+    auto online_chain = [&] {
+      actor_forward(an_.P, s, oa_);
+      critic_forward(cn_.P, s, a, oc_);
+    };
+    if (at::get_num_threads() > 1 && g_log == nullptr && !g_prof.on) {
+      at::parallel_for(0, 2, 1, [&](int64_t b0, int64_t b1) {
+        for (int64_t i = b0; i < b1; ++i) {
+          if (i == 0) {
+            target_chain();
+          } else {
+            online_chain();
+          }
+        }
+      });
+    } else {  // one thread (and while recording or profiling: in the listed order)
+      target_chain();
+      online_chain();
+    }
 
     // critic: L = mean((q - y)^2); Adam + target per layer inside the backward pass
-    critic_forward(cn_.P, s, a, oc_);
     double l_q = 0.0, q_sum = 0.0;
     const float two_over_b = 2.0f / static_cast<float>(B);
     for (int64_t b = 0; b < B; ++b) {
@@ -760,11 +780,28 @@ class Update {
   void wgrad_adam(Net& n, const Lin& l, const float* gz, const float* x, int64_t ldx,
                   const AdamCoef& c) {
     const int64_t rows = std::max<int64_t>(1, kBlockFloats / l.in);
-    for (int64_t r0 = 0; r0 < l.out; r0 += rows) {
-      const int64_t rb = std::min(rows, l.out - r0), off = l.w + r0 * l.in;
-      float* dst = keep_grads_ ? n.G + off : scratch_;
+    const int64_t blocks = (l.out + rows - 1) / rows;
+    auto block = [&](int64_t i, float* scratch) {
+      const int64_t r0 = i * rows, rb = std::min(rows, l.out - r0), off = l.w + r0 * l.in;
+      float* dst = keep_grads_ ? n.G + off : scratch;
       gemm(true, false, rb, l.in, batch_, 1.0f, gz + r0, l.out, x, ldx, 0.0f, dst, l.in);
-      adam_range(n, off, rb * l.in, dst, c);
+      if (g_prof.on) {
+        const auto t0 = Clock::now();
+        adam_target(n.P + off, dst, n.M + off, n.V + off, n.T + off, rb * l.in, c);
+        g_prof.adam += since(t0);
+      } else {
+        adam_target(n.P + off, dst, n.M + off, n.V + off, n.T + off, rb * l.in, c);
+      }
+    };
+    if (blocks > 1 && at::get_num_threads() > 1 && !g_prof.on) {
+      // several threads: whole blocks per thread (one region for the layer, each product on
+      // one thread inside it) rather than every product and every Adam pass split in two
+      at::parallel_for(0, blocks, 1, [&](int64_t b0, int64_t b1) {
+        float* scratch = scratch_ + at::get_thread_num() * (kBlockFloats + 1024);
+        for (int64_t i = b0; i < b1; ++i) block(i, scratch);
+      });
+    } else {
+      for (int64_t i = 0; i < blocks; ++i) block(i, scratch_);
     }
     adam_range(n, l.b, l.end - l.b, n.G + l.b, c);
   }
@@ -829,7 +866,8 @@ class Update {
     add(B * maxw);
     add(B * adim_);  // ga
     add(B * adim_);  // go
-    add(kBlockFloats + 1024);  // weight-gradient block
+    const int64_t threads = std::max<int64_t>(1, at::get_num_threads());
+    add(threads * (kBlockFloats + 1024));  // a weight-gradient block per thread
     work_ = at::empty({need + 16}, at::TensorOptions().dtype(at::kFloat));
     cursor_ = align(work_.data_ptr<float>());
     bind_actor(ta_, B);
@@ -851,7 +889,8 @@ class Update {
     g2_ = take(B * maxw);
     ga_ = take(B * adim_);
     go_ = take(B * adim_);
-    scratch_ = take(kBlockFloats + 1024);
+    scratch_ = take(threads * (kBlockFloats + 1024));
+    scratch_threads_ = threads;
     batch_ = B;
   }
 
@@ -1049,6 +1088,7 @@ class Update {
   CriticBufs tc_, oc_;
   float *y_ = nullptr, *gq_ = nullptr, *g1_ = nullptr, *g2_ = nullptr, *ga_ = nullptr,
         *go_ = nullptr, *scratch_ = nullptr;
+  int64_t scratch_threads_ = 0;
   bool keep_grads_ = false;
   bool recording_ = false;
   std::vector<Product> log_;
