@@ -18,7 +18,7 @@ from test_ddpg import HIGH, LOW, OBS, StandInEnv, grads, make_agent, run, small_
 
 from torcs_lab.agent import DDPGAgent, native
 from torcs_lab.agent.bench import _filled_agent
-from torcs_lab.agent.fast_update import WGRAD_BLOCK_FLOATS, update_products
+from torcs_lab.agent.products import WGRAD_BLOCK_FLOATS, update_products
 from torcs_lab.common.config import AgentConfig, NoiseConfig
 from torcs_lab.common.control import OUTPUT_ACTIVATIONS
 

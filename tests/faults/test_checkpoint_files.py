@@ -17,7 +17,8 @@ sys.path.insert(0, str(Path(__file__).parents[1] / "training"))
 
 from standin_env import StandInTorcsEnv  # noqa: E402
 
-from torcs_lab.agent.ddpg import AgentFileError, DDPGAgent  # noqa: E402
+from torcs_lab.agent.ddpg import DDPGAgent  # noqa: E402
+from torcs_lab.agent.files import AgentFileError  # noqa: E402
 from torcs_lab.common.config import RunConfig  # noqa: E402
 from torcs_lab.training import checkpoints as ckpt  # noqa: E402
 from torcs_lab.training.context import LocalRunContext  # noqa: E402
@@ -216,7 +217,7 @@ def test_a_resumed_agent_keeps_the_update_backend_it_was_trained_with(tmp_path: 
     assert agent.update_backend == "python"
     agent.save(tmp_path / "a.pt")
     assert DDPGAgent.load(tmp_path / "a.pt").meta["saved_update_backend"] == "python"
-    from torcs_lab.training.trainer import resume_agent
+    from torcs_lab.training.parts import resume_agent
 
     again = resume_agent(tmp_path / "a.pt", "cpu")
     assert again.update_backend == "python"  # even where the native update is built

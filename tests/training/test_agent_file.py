@@ -12,7 +12,8 @@ from torcs_lab.common.config import RunConfig
 from torcs_lab.training import checkpoints as ckpt
 from torcs_lab.training.agent_file import AgentFileError, drive_agent, export_agent, load_driver
 from torcs_lab.training.context import LocalRunContext
-from torcs_lab.training.trainer import DDPGTrainer, make_observation_builder
+from torcs_lab.training.parts import make_observation_builder
+from torcs_lab.training.trainer import DDPGTrainer
 
 pytestmark = pytest.mark.torcs
 

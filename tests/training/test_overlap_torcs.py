@@ -19,7 +19,8 @@ import torch
 from torcs_lab.common.config import RunConfig
 from torcs_lab.training import trainer as trainer_module
 from torcs_lab.training.context import LocalRunContext
-from torcs_lab.training.trainer import DDPGTrainer, make_env
+from torcs_lab.training.parts import make_env
+from torcs_lab.training.trainer import DDPGTrainer
 
 pytestmark = pytest.mark.torcs
 

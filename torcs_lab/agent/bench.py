@@ -8,7 +8,7 @@ in ``torcs_lab.agent.ddpg``: the "eager" baseline), and stable-baselines3's DDPG
 with the same widths and batch size on a trivial env.
 
 The same run also measures the update's floor (issue #10): the time of exactly the matrix
-products one fused update performs (``fast_update.update_products``: forward and backward,
+products one fused update performs (``products.update_products``: forward and backward,
 the same shapes, transposes, strides and thread count; each product timed alone in a loop
 through the native update's own GEMM route, MKL's sgemm, or ``torch.mm`` without the native
 build), plus one fused Adam step over both networks' parameters (``torch._fused_adam_``,
@@ -102,7 +102,7 @@ class Floor:
 
     def __init__(self, agent: DDPGAgent, reps: int = 20) -> None:
         from torcs_lab.agent import native
-        from torcs_lab.agent.fast_update import update_products
+        from torcs_lab.agent.products import update_products
 
         cfg = agent.config
         self.products = update_products(agent.obs_dim, agent.action_dim, cfg.actor_hidden,

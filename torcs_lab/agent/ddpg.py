@@ -27,6 +27,7 @@ import torch
 from torch import nn
 
 from torcs_lab.agent.fast_update import FlatAdam, FusedDDPGUpdate, flatten_parameters
+from torcs_lab.agent.files import AgentFileError, fsync_dir, load_failure
 from torcs_lab.agent.networks import Actor, Critic
 from torcs_lab.agent.noise import GaussianNoise, OUNoise, ParamNoise
 from torcs_lab.agent.replay import ReplayBuffer
@@ -37,43 +38,6 @@ UPDATE_IMPLS = ("fused", "native", "python", "autograd")
 """``update_impl``: ``fused`` (hand-derived gradients; the native one-call backend where it is
 built, else the Python one), ``native`` / ``python`` (that backend of ``fused``, no fallback),
 ``autograd`` (the torch.autograd reference)."""
-
-
-class AgentFileError(ValueError):
-    """An agent file that cannot be loaded (damaged, truncated, not an agent file)."""
-
-
-def _fsync_dir(folder: Path) -> None:
-    """Make a rename in ``folder`` durable (POSIX: fsync the directory)."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def _load_failure(path: Path, exc: BaseException) -> str:
-    """Why torch could not read ``path``, in a few words (never torch's advice to load
-    with ``weights_only=False``: that would run code from a file that is not ours)."""
-    try:
-        size = path.stat().st_size
-    except OSError:
-        size = -1
-    text = str(exc).splitlines()[0] if str(exc) else ""
-    if size == 0:
-        return "the file is empty"
-    if isinstance(exc, EOFError) or "unexpected end" in text.lower():
-        return f"it ends too early ({size} bytes: truncated)"
-    if "zip archive" in text or "central directory" in text:
-        return f"it is truncated or not a torch archive ({size} bytes)"
-    if "weights only" in text.lower() or "unpickl" in type(exc).__name__.lower():
-        return "its contents are not a torcs-lab agent (unpickling failed)"
-    return f"{type(exc).__name__}: {text[:160]}"
 
 
 def resolve_device(device: str) -> torch.device:
@@ -388,7 +352,7 @@ class DDPGAgent:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-        _fsync_dir(path.parent)
+        fsync_dir(path.parent)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str], device: str = "cpu", *,
@@ -408,7 +372,7 @@ class DDPGAgent:
         try:
             st = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as e:  # noqa: BLE001 - any unreadable file: say so in one line
-            raise AgentFileError(f"checkpoint {path} cannot be read: {_load_failure(path, e)}"
+            raise AgentFileError(f"checkpoint {path} cannot be read: {load_failure(path, e)}"
                                  ) from None
         if not isinstance(st, dict) or st.get("format") != CHECKPOINT_FORMAT:
             what = st.get("format") if isinstance(st, dict) else type(st).__name__

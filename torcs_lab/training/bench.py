@@ -69,7 +69,7 @@ def _learner_only(args: tuple[int, int, str]) -> float:
     import torch
 
     torch.set_num_threads(1)
-    from torcs_lab.training.trainer import make_agent, make_observation_builder
+    from torcs_lab.training.parts import make_agent, make_observation_builder
 
     config = bench_config(steps, warmup, track)
     dim = make_observation_builder(config).dim

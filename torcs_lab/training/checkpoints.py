@@ -249,7 +249,7 @@ def _load(pt: Path, loader: Any, device: str) -> Any:
         from torcs_lab.agent import DDPGAgent
 
         loader = DDPGAgent.load
-    from torcs_lab.agent.ddpg import AgentFileError
+    from torcs_lab.agent.files import AgentFileError
 
     try:
         return loader(pt, device)

@@ -162,7 +162,7 @@ def verify_checkpoint(path: Path, *, run_uid: str | None, config_hash: str | Non
     """Load the agent file ``path`` once it is checked against the run (see
     ``checkpoints.load_agent_checked``); the agent."""
     from torcs_lab.training import checkpoints as ckpt
-    from torcs_lab.training.trainer import load_agent
+    from torcs_lab.training.parts import load_agent
 
     return ckpt.load_agent_checked(path, run_uid=run_uid, config_hash=config_hash,
                                    run_name=run_name, loader=load_agent, device=device)
@@ -184,7 +184,7 @@ def evaluate_checkpoint(config: RunConfig, checkpoint: Path, tracks: list[str], 
     ``config``) is refused."""
     import torch
 
-    from torcs_lab.training.trainer import make_env, make_observation_builder
+    from torcs_lab.training.parts import make_env, make_observation_builder
 
     torch.set_num_threads(1)
     if agent is None:

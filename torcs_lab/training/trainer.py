@@ -31,17 +31,25 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from torcs_lab.common.config import RunConfig
-from torcs_lab.common.control import ACTION_HIGH, ACTION_LOW, OUTPUT_ACTIVATIONS
 from torcs_lab.common.records import EpisodeRecord, RunContext
 from torcs_lab.common.summaries import SMOOTHING_EPISODES
 from torcs_lab.training import checkpoints as ckpt
+from torcs_lab.training.parts import (
+    ProgressBar,
+    TrainStats,
+    episode_seed,
+    make_agent,
+    make_env,
+    make_observation_builder,
+    resume_agent,
+    simulator_errors,
+    track_rng,
+)
 from torcs_lab.training.periodic import PeriodicEvaluator
 from torcs_lab.training.reward import episode_reward
 from torcs_lab.training.termination import (
@@ -58,90 +66,6 @@ STOP_POLL_EVERY = 50  # steps between ctx.should_stop() polls
 HEARTBEAT_EVERY = 500
 PROGRESS_EVERY = 250
 MAX_ENV_ERRORS = 3  # consecutive episodes lost to simulator errors before the run fails
-
-
-def track_rng(seed: int) -> np.random.Generator:
-    """The RNG that draws each episode's track; its own stream, apart from the agent's."""
-    return np.random.default_rng([seed, 0x7A4C])
-
-
-def episode_seed(seed: int, episode: int) -> int:
-    """Seed passed to ``env.reset`` for an episode, so a resumed run resets identically."""
-    return (seed * 1_000_003 + episode) % (2**31)
-
-
-@dataclass
-class TrainStats:
-    """What the last ``train`` call did (read by ``bench train``)."""
-
-    steps: int = 0  # steps taken in this call (not counting steps before a resume)
-    episodes: int = 0
-    loop_start: float = 0.0  # time.monotonic() when the first step began
-    loop_end: float = 0.0  # ... and when the last one ended (before the final checkpoint)
-    updates: int = 0
-    learn_start: float = 0.0  # time.monotonic() at the first gradient update (0: none yet)
-    learn_start_step: int = 0  # steps taken in this call before that update
-
-    @property
-    def steps_per_s(self) -> float:
-        dt = self.loop_end - self.loop_start
-        return self.steps / dt if dt > 0 else 0.0
-
-    @property
-    def learn_steps_per_s(self) -> float:
-        """Steps per second once learning began (each step = env step + one update)."""
-        dt = self.loop_end - self.learn_start
-        n = self.steps - self.learn_start_step
-        return n / dt if self.learn_start > 0 and dt > 0 else 0.0
-
-
-def make_env(config: RunConfig) -> Any:
-    """The real simulator for a run (imported lazily: the module loads without TORCS)."""
-    from torcs_lab.torcs.env import TorcsEnv
-
-    return TorcsEnv(config.tracks[0], control_hz=config.control_hz,
-                    angles=list(config.sensors.angles), car=config.car)
-
-
-def make_agent(config: RunConfig, obs_dim: int, device: str) -> Any:
-    from torcs_lab.agent import DDPGAgent
-
-    return DDPGAgent(obs_dim, np.array(ACTION_LOW, dtype=np.float32),
-                     np.array(ACTION_HIGH, dtype=np.float32), config.agent,
-                     output_activations=OUTPUT_ACTIVATIONS, device=device, seed=config.seed)
-
-
-def load_agent(path: Path, device: str, update_impl: str | None = None) -> Any:
-    from torcs_lab.agent import DDPGAgent
-
-    return DDPGAgent.load(path, device, update_impl=update_impl)
-
-
-def resume_agent(path: Path, device: str) -> Any:
-    """``load_agent`` for a resume: with the update backend the run was trained with
-    (native and python round differently; a resume is meant to be bit for bit)."""
-    from torcs_lab.agent import DDPGAgent
-
-    first = DDPGAgent.load(path, device)
-    saved = str(first.meta.get("saved_update_backend") or "")
-    if saved in ("native", "python") and first.update_backend != saved:
-        return DDPGAgent.load(path, device, update_impl=saved)
-    return first
-
-
-def make_observation_builder(config: RunConfig) -> Any:
-    from torcs_lab.agent import ObservationBuilder
-
-    return ObservationBuilder.from_schema(config.sensors)
-
-
-def _env_errors() -> tuple[tuple[type[BaseException], ...], tuple[type[BaseException], ...]]:
-    """(simulator errors an episode may survive, those it may not: TORCS not set up)."""
-    try:
-        from torcs_lab.torcs.errors import TorcsError, TorcsNotInstalled
-    except ImportError:  # pragma: no cover - env module missing
-        return (), ()
-    return (TorcsError,), (TorcsNotInstalled,)
 
 
 class DDPGTrainer:
@@ -276,8 +200,8 @@ class DDPGTrainer:
         evaluator = PeriodicEvaluator(config, self.env_factory)
         evaluator.start(state.global_step)
         recent: deque[float] = deque(state.recent_returns, maxlen=SMOOTHING_WINDOW)
-        env_errors, fatal_errors = _env_errors()
-        bar = _ProgressBar(config.steps, state.global_step) if self.show_progress else None
+        env_errors, fatal_errors = simulator_errors()
+        bar = ProgressBar(config.steps, state.global_step) if self.show_progress else None
         stopped = False
         consecutive_errors = 0
         stats.loop_start = time.monotonic()
@@ -425,7 +349,7 @@ class DDPGTrainer:
                 close()
 
     @staticmethod
-    def _progress(ctx: RunContext, bar: _ProgressBar | None, state: ckpt.TrainerState,
+    def _progress(ctx: RunContext, bar: ProgressBar | None, state: ckpt.TrainerState,
                   config: RunConfig, track: str, recent: deque[float], steps_per_s: float,
                   last_return: float | None = None) -> None:
         smoothed = _mean(recent)
@@ -436,34 +360,6 @@ class DDPGTrainer:
                      steps_per_s=steps_per_s)
         if bar is not None:
             bar.update(state.global_step, state.episode, track, smoothed, steps_per_s)
-
-
-class _ProgressBar:
-    """A rich progress bar for standalone training."""
-
-    def __init__(self, total: int, done: int) -> None:
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeRemainingColumn,
-        )
-
-        self._progress = Progress(
-            TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
-            TextColumn("{task.fields[info]}"), TimeRemainingColumn(), transient=False)
-        self._task = self._progress.add_task("train", total=total, completed=done, info="")
-        self._progress.start()
-
-    def update(self, step: int, episode: int, track: str, smoothed: float | None,
-               steps_per_s: float) -> None:
-        ret = f"{smoothed:9.1f}" if smoothed is not None else "        -"
-        self._progress.update(self._task, completed=step,
-                              info=f"ep {episode} {track} smoothed {ret} {steps_per_s:5.0f} st/s")
-
-    def close(self) -> None:
-        self._progress.stop()
 
 
 def _run_uid(ctx: RunContext) -> str:

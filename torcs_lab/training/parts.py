@@ -1,0 +1,126 @@
+"""What a training run is made of: its simulator, agent and observation vectors, the RNG
+streams that keep a resumed run identical, the counters ``bench train`` reads, and the
+progress bar of standalone training."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from torcs_lab.common.config import RunConfig
+from torcs_lab.common.control import ACTION_HIGH, ACTION_LOW, OUTPUT_ACTIVATIONS
+
+
+def track_rng(seed: int) -> np.random.Generator:
+    """The RNG that draws each episode's track; its own stream, apart from the agent's."""
+    return np.random.default_rng([seed, 0x7A4C])
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """Seed passed to ``env.reset`` for an episode, so a resumed run resets identically."""
+    return (seed * 1_000_003 + episode) % (2**31)
+
+
+@dataclass
+class TrainStats:
+    """What the last ``train`` call did (read by ``bench train``)."""
+
+    steps: int = 0  # steps taken in this call (not counting steps before a resume)
+    episodes: int = 0
+    loop_start: float = 0.0  # time.monotonic() when the first step began
+    loop_end: float = 0.0  # ... and when the last one ended (before the final checkpoint)
+    updates: int = 0
+    learn_start: float = 0.0  # time.monotonic() at the first gradient update (0: none yet)
+    learn_start_step: int = 0  # steps taken in this call before that update
+
+    @property
+    def steps_per_s(self) -> float:
+        dt = self.loop_end - self.loop_start
+        return self.steps / dt if dt > 0 else 0.0
+
+    @property
+    def learn_steps_per_s(self) -> float:
+        """Steps per second once learning began (each step = env step + one update)."""
+        dt = self.loop_end - self.learn_start
+        n = self.steps - self.learn_start_step
+        return n / dt if self.learn_start > 0 and dt > 0 else 0.0
+
+
+def make_env(config: RunConfig) -> Any:
+    """The real simulator for a run (imported lazily: the module loads without TORCS)."""
+    from torcs_lab.torcs.env import TorcsEnv
+
+    return TorcsEnv(config.tracks[0], control_hz=config.control_hz,
+                    angles=list(config.sensors.angles), car=config.car)
+
+
+def make_agent(config: RunConfig, obs_dim: int, device: str) -> Any:
+    from torcs_lab.agent import DDPGAgent
+
+    return DDPGAgent(obs_dim, np.array(ACTION_LOW, dtype=np.float32),
+                     np.array(ACTION_HIGH, dtype=np.float32), config.agent,
+                     output_activations=OUTPUT_ACTIVATIONS, device=device, seed=config.seed)
+
+
+def load_agent(path: Path, device: str, update_impl: str | None = None) -> Any:
+    from torcs_lab.agent import DDPGAgent
+
+    return DDPGAgent.load(path, device, update_impl=update_impl)
+
+
+def resume_agent(path: Path, device: str) -> Any:
+    """``load_agent`` for a resume: with the update backend the run was trained with
+    (native and python round differently; a resume is meant to be bit for bit)."""
+    from torcs_lab.agent import DDPGAgent
+
+    first = DDPGAgent.load(path, device)
+    saved = str(first.meta.get("saved_update_backend") or "")
+    if saved in ("native", "python") and first.update_backend != saved:
+        return DDPGAgent.load(path, device, update_impl=saved)
+    return first
+
+
+def make_observation_builder(config: RunConfig) -> Any:
+    from torcs_lab.agent import ObservationBuilder
+
+    return ObservationBuilder.from_schema(config.sensors)
+
+
+def simulator_errors() -> tuple[tuple[type[BaseException], ...], tuple[type[BaseException], ...]]:
+    """(simulator errors an episode may survive, those it may not: TORCS not set up)."""
+    try:
+        from torcs_lab.torcs.errors import TorcsError, TorcsNotInstalled
+    except ImportError:  # pragma: no cover - env module missing
+        return (), ()
+    return (TorcsError,), (TorcsNotInstalled,)
+
+
+class ProgressBar:
+    """A rich progress bar for standalone training."""
+
+    def __init__(self, total: int, done: int) -> None:
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeRemainingColumn,
+        )
+
+        self._progress = Progress(
+            TextColumn("[bold]train"), BarColumn(), MofNCompleteColumn(),
+            TextColumn("{task.fields[info]}"), TimeRemainingColumn(), transient=False)
+        self._task = self._progress.add_task("train", total=total, completed=done, info="")
+        self._progress.start()
+
+    def update(self, step: int, episode: int, track: str, smoothed: float | None,
+               steps_per_s: float) -> None:
+        ret = f"{smoothed:9.1f}" if smoothed is not None else "        -"
+        self._progress.update(self._task, completed=step,
+                              info=f"ep {episode} {track} smoothed {ret} {steps_per_s:5.0f} st/s")
+
+    def close(self) -> None:
+        self._progress.stop()
