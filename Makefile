@@ -18,18 +18,20 @@ export TORCS_LAB_CACHE
 
 # postgresql: the server binaries the tests start a throw-away PostgreSQL from (on
 # 127.0.0.1, in a temporary folder; tests/conftest.py). Nothing here starts a service.
-APT_PACKAGES := torcs libplib-dev g++ make xz-utils postgresql
+# iproute2: `ss`, with which the cluster tests check that Ray listens on 127.0.0.1 only.
+APT_PACKAGES := torcs libplib-dev g++ make xz-utils postgresql iproute2
 HEADERS := $(TORCS_LAB_CACHE)/headers/include/.complete
 VENV_STAMP := $(VENV)/.installed
 BIN := $(VENV)/bin
 PYTEST_ARGS ?=
 
-.PHONY: help setup apt headers robot native venv test test-expensive demo lint format bench docs clean
+.PHONY: help setup apt headers robot native venv test test-expensive test-cluster demo lint format bench docs clean
 
 help:
 	@echo "make demo            set-up, train 'quickstart' on real TORCS, draw its figure and a lap"
 	@echo "make test            set-up, then the default test suite (TORCS included)"
 	@echo "make test-expensive  the slow tests too (full Pendulum check, longer TORCS runs)"
+	@echo "make test-cluster    the Ray executor on a real multi-node Ray cluster on this machine"
 	@echo "make setup           apt packages, TORCS headers, robot build, Python venv, native update"
 	@echo "make lint            ruff"
 	@echo "make bench           the benchmark commands whose numbers are in docs/benchmarks.md"
@@ -57,7 +59,7 @@ $(VENV_STAMP): pyproject.toml
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[dev,postgres]'
+	$(BIN)/pip install -q -e '.[dev,postgres,ray]'
 	@touch $@
 
 robot: $(HEADERS) venv
@@ -65,10 +67,12 @@ robot: $(HEADERS) venv
 	    OUT=$(TORCS_LAB_CACHE)/robot PYTHON=$(abspath $(BIN)/python)
 	$(BIN)/python -m torcs_lab.torcs.install overlay
 
-# The native DDPG update (a torch C++ extension) for the venv's torch, into the cache; the
-# agent falls back to its pure-Python fused update where it is not built.
+# The native DDPG update (a torch C++ extension) for the venv's torch, into the cache. Not
+# fatal: where it does not build, the agent runs its pure-Python fused update (doctor warns).
 native: venv
-	$(MAKE) -s -C torcs_lab/agent/native OUT=$(TORCS_LAB_CACHE)/agent PYTHON=$(abspath $(BIN)/python)
+	@$(MAKE) -s -C torcs_lab/agent/native OUT=$(TORCS_LAB_CACHE)/agent \
+	    PYTHON=$(abspath $(BIN)/python) || \
+	    echo "native: build failed; the agent will use its Python update (torcs-lab doctor)" >&2
 
 test: setup
 	$(BIN)/ruff check torcs_lab tests
@@ -77,6 +81,11 @@ test: setup
 
 test-expensive: setup
 	$(BIN)/pytest -m expensive $(PYTEST_ARGS)
+
+# The Ray executor and Ray Tune on a real multi-node Ray cluster started on this machine
+# (loopback only) against a real PostgreSQL server, real TORCS included (tests/cluster).
+test-cluster: setup
+	$(BIN)/pytest -m cluster tests/cluster $(PYTEST_ARGS)
 
 # The demo ends with a picture: an agent's lap of a held-out track (g-track-2) against
 # berniw, as a track map + telemetry figure and an MP4. DEMO_AGENT is a committed, trained

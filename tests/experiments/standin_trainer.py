@@ -83,6 +83,14 @@ class StandInTrainer:
             step += length
             ctx.progress(step, config.steps, episode=index, track=track, last_return=1.0)
             if index % config.checkpoint_every == 0:
-                ckpt.write_text(json.dumps({"next_episode": index, "global_step": step}))
-        ckpt.write_text(json.dumps({"next_episode": index, "global_step": step}))
+                _write(ckpt, {"next_episode": index, "global_step": step})
+        _write(ckpt, {"next_episode": index, "global_step": step})
         self._log(ctx, "end")
+
+
+def _write(path, state: dict) -> None:  # type: ignore[no-untyped-def]
+    """Atomically, like the real checkpoints: a process killed mid-write (a node removed
+    by the cluster tests) leaves the old file or the new one."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(state))
+    os.replace(tmp, path)

@@ -1,10 +1,11 @@
 """The ``torcs-lab`` command line.
 
 One module per job, each registering its commands: ``torcs_cmds`` (simulator),
-``run_cmds`` (queueing and training runs), ``results_cmds`` (reading results: runs, show,
-compare, report, export), ``db_cmds`` (migrations), ``training_cmds`` (evaluation, built-in
-baselines), ``lap_cmds`` (a lap on the track map, against another driver), ``bench_cmds``
-(benchmarks). What they share (options, choice types, error
+``run_cmds`` (queueing and training runs), ``tune_cmds`` (Ray Tune sweeps),
+``results_cmds`` (reading results: runs, show, compare, report, export), ``db_cmds``
+(migrations), ``training_cmds`` (evaluation, built-in baselines), ``lap_cmds`` (a lap on
+the track map, against another driver), ``bench_cmds`` (benchmarks). What they share
+(options, choice types, error
 exits, opening the database) is in ``options``.
 
 Start-up stays light: the command modules import torch, pandas, SQLAlchemy or plotnine only
@@ -32,10 +33,12 @@ def _register() -> None:
         run_cmds,
         torcs_cmds,
         training_cmds,
+        tune_cmds,
     )
 
     torcs_cmds.register(app)
     run_cmds.register(app)
+    tune_cmds.register(app)
     results_cmds.register(app)
     training_cmds.register(app)
     drive_cmds.register(app)

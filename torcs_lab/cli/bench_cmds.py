@@ -1,8 +1,9 @@
-"""``torcs-lab bench env|update|learn|train|db``: the benchmark commands (numbers go to
+"""``torcs-lab bench env|update|learn|train|db|cluster``: the benchmark commands (numbers go to
 docs/benchmarks.md).
 
 The measuring lives beside what it measures (``torcs_lab.torcs.bench``,
-``torcs_lab.agent.bench``, ``torcs_lab.training.bench``, ``torcs_lab.db.bench``: plain
+``torcs_lab.agent.bench``, ``torcs_lab.training.bench``, ``torcs_lab.db.bench``,
+``torcs_lab.experiments.cluster_bench``: plain
 functions returning the result dict that ``--json`` prints); these commands check the
 options, show progress and print. Every result has the same ``machine`` section
 (``torcs_lab.machine.machine_info``).
@@ -239,6 +240,52 @@ def bench_db(
                        f"peak {m['peak_rss_mb']:6.0f} MiB")
     typer.echo("growth large/small: " + ", ".join(
         f"{k} {v:.2f}x" for k, v in res["growth_vs_small"].items()))
+
+
+@bench_app.command("cluster")
+def bench_cluster(
+    runs: int = typer.Option(4, "--runs", min=1, help="Short runs per executor and round."),
+    steps: int = typer.Option(DEFAULT_STEPS, "--steps", min=100,
+                              help="Training steps per run after the warm-up."),
+    warmup: int = typer.Option(DEFAULT_WARMUP, "--warmup", min=32,
+                               help="Warm-up steps (no updates) per run."),
+    workers: int = typer.Option(None, "--workers", min=1,
+                                help="Runs at once on either executor (default: cores)."),
+    repeats: int = typer.Option(1, "--repeats", min=1,
+                                help="Rounds (local, then Ray, each round); medians."),
+    track: str = typer.Option(DEFAULT_TRACK, "--track", metavar="TRACK", help="Track driven."),
+    as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
+    trainer: str = typer.Option(None, "--trainer", hidden=True, envvar="TORCS_LAB_TRAINER",
+                                help="Trainer class as module:Class or file.py:Class (tests)."),
+) -> None:
+    """N short real runs on the Ray executor against the local executor, same machine.
+
+    Throughput (summed steps over the batch's wall time, start-up included) of both and
+    their ratio (Ray / local), Ray's start-up and its cost per run (task submitted ->
+    running on its node). A local Ray on 127.0.0.1 is started for it.
+    """
+    from torcs_lab.experiments.cluster import ClusterError
+    from torcs_lab.experiments.cluster_bench import run_cluster_bench
+
+    check_track(track)
+    try:
+        res = run_cluster_bench(runs, steps, warmup, workers, track, repeats, trainer,
+                                progress=None if as_json else lambda m: typer.echo(m, err=True))
+    except ClusterError as e:
+        raise fail(str(e), 1) from None
+    if as_json:
+        typer.echo(json.dumps(res))
+        return
+    s = res["settings"]
+    typer.echo(_machine_line(res["machine"]))
+    typer.echo(f"settings: {s['runs']} runs of {s['steps'] + s['warmup']:,} steps "
+               f"({s['warmup']} warm-up), {s['at_once']} at a time, track {s['track']}, "
+               f"{s['repeats']} round(s)")
+    typer.echo(f"local executor: {res['local_steps_per_s']:8.1f} steps/s")
+    typer.echo(f"Ray executor:   {res['ray_steps_per_s']:8.1f} steps/s   ratio "
+               f"{res['ratio']:.3f} (goal >= 0.9)")
+    typer.echo(f"Ray start: {res['ray_start_s']:.1f} s once; per run (submitted -> running): "
+               f"median {res['startup_s_median']} s, max {res['startup_s_max']} s")
 
 
 def register(app: typer.Typer) -> None:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import typer
 
@@ -28,9 +28,90 @@ from torcs_lab.cli.options import (
     run_id,
     shown_db_url,
     trainer_option,
+    warn,
 )
 
 EXPERIMENT_HELP = "Experiment name in the experiments file."
+
+Executor = Literal["local", "ray"]
+
+
+def executor_option() -> Any:
+    return typer.Option(
+        "local", "--executor",
+        help="Who trains the runs: local worker processes on this machine, or Ray tasks on "
+        "a Ray cluster (`pip install -e '.[ray]'`; docs/cluster.md).")
+
+
+def ray_address_option() -> Any:
+    return typer.Option(
+        None, "--ray-address", metavar="ADDRESS",
+        help="With --executor ray: join the Ray cluster at HOST:PORT (`ray start --head` "
+        "prints it; or auto). Default: start a local Ray on 127.0.0.1 for this command.")
+
+
+def run_cpus_option() -> Any:
+    return typer.Option(1.0, "--run-cpus", min=0.0,
+                        help="With --executor ray: CPUs each run asks for.")
+
+
+def run_gpus_option() -> Any:
+    return typer.Option(0.0, "--run-gpus", min=0.0,
+                        help="With --executor ray: GPUs each run asks for (> 0: --device "
+                        "defaults to cuda).")
+
+
+def storage_option() -> Any:
+    return typer.Option(
+        None, "--storage", metavar="PATH_OR_URI",
+        help="Where new runs keep their checkpoints: a folder (shared by every node on a "
+        "cluster) or an object store URI (s3://, gs://, hdfs://, file://; pyarrow.fs). "
+        "Default: runs/ next to a SQLite file, else results/runs. Recorded per run.")
+
+
+def ray_dashboard_option() -> Any:
+    return typer.Option(False, "--ray-dashboard",
+                        help="With a local Ray: start its dashboard (on 127.0.0.1).")
+
+
+class _RayRequest:
+    """``--executor ray``: everything checked, then connected, before anything is queued."""
+
+    def __init__(self, address: str | None, run_cpus: float, run_gpus: float,
+                 storage: str | None, dashboard: bool, db: str | None,
+                 max_attempts: int = 3, workers: int | None = None):
+        from torcs_lab.experiments.cluster import ClusterError, check_cluster_for, connect
+        from torcs_lab.experiments.ray_executor import RayOptions
+        from torcs_lab.experiments.storage import StorageError, parse_storage
+
+        if run_cpus <= 0 and run_gpus <= 0:
+            raise fail("--run-cpus 0 --run-gpus 0: a run needs a CPU or a GPU")
+        try:
+            st = parse_storage(storage)
+        except StorageError as e:
+            raise fail(str(e)) from None
+        self.options = RayOptions(run_cpus=run_cpus, run_gpus=run_gpus,
+                                  max_attempts=max_attempts, storage=st,
+                                  max_in_flight=workers)
+        try:
+            self.cluster = connect(address, dashboard=dashboard)
+        except ClusterError as e:
+            raise fail(str(e)) from None
+        try:
+            check_cluster_for(self.cluster, db_url(db))
+        except ClusterError as e:
+            self.close()
+            raise fail(str(e)) from None
+        console.print(self.cluster.describe(), highlight=False)
+        if len(self.cluster.nodes) > 1 and st.root is None and st.uri is None:
+            warn("checkpoints go to the default folder of each node: unless it is shared, "
+                 "a run that resumes on another node starts over; give --storage (a "
+                 "shared folder or an object store URI)")
+
+    def close(self) -> None:
+        from torcs_lab.experiments.cluster import disconnect
+
+        disconnect()
 
 
 def _queue(
@@ -151,6 +232,12 @@ def run_cmd(
         "copy of that run (episodes, evaluations) instead of training it again.",
     ),
     device: Device | None = device_option(None, "Torch device (default: the run's config)."),
+    executor: Executor = executor_option(),
+    ray_address: str = ray_address_option(),
+    run_cpus: float = run_cpus_option(),
+    run_gpus: float = run_gpus_option(),
+    storage: str = storage_option(),
+    ray_dashboard: bool = ray_dashboard_option(),
     experiments: Path = experiments_option(),
     db: str = db_option(),
     trainer: str = trainer_option(),
@@ -159,9 +246,40 @@ def run_cmd(
 
     A run already done with the same experiment, variant, seed and config hash is skipped.
     Ctrl-C stops cleanly: the runs in progress checkpoint and are marked cancelled; every
-    episode recorded so far is kept (`--resume` continues them later).
+    episode recorded so far is kept (`--resume` continues them later). With `--executor
+    ray` each run is a Ray task on a node with TORCS (docs/cluster.md).
     """
     from torcs_lab.experiments.progress import RunProgress
+    from torcs_lab.experiments.storage import StorageError, parse_storage
+
+    again = f"torcs-lab run {experiment} --resume"
+    if experiments != Path("experiments.toml"):
+        again += f" --experiments {experiments}"
+    if executor == "ray":
+        _check_request(seeds, steps, workers, device, db)
+        try:  # the experiment and its runs, before Ray is started
+            load_experiments_file(experiments).get(experiment).runs(
+                variants=variant or None, seeds=parse_seeds(seeds), steps=steps)
+        except (KeyError, ValueError) as e:
+            raise fail(str(e).strip("'\"")) from e
+        ray_req = _RayRequest(ray_address, run_cpus, run_gpus, storage, ray_dashboard, db,
+                              workers=workers)
+        try:
+            engine, res = _queue(experiment, variant, seeds, steps, resume, experiments, db,
+                                 workers=workers, device=device, reuse=reuse)
+            if not res.todo:
+                console.print("nothing to do: every run is done")
+                return
+            again += " --executor ray" + (f" --ray-address {ray_address}" if ray_address
+                                           else "")
+            raise typer.Exit(_train_on_ray(engine, db, res.todo, ray_req, trainer, device,
+                                           again))
+        finally:
+            ray_req.close()
+    try:
+        st = parse_storage(storage)
+    except StorageError as e:
+        raise fail(str(e)) from None
     from torcs_lab.experiments.runner import run_runs
 
     engine, res = _queue(experiment, variant, seeds, steps, resume, experiments, db,
@@ -175,12 +293,44 @@ def run_cmd(
                   f"{shown_db_url(db)}", highlight=False)
     with RunProgress(err, names=_names(engine)) as prog:
         finished = run_runs(
-            db_url(db), todo, workers=k, trainer_spec=trainer, device=device, sink=prog.sink
+            db_url(db), todo, workers=k, trainer_spec=trainer, device=device, sink=prog.sink,
+            storage=st,
         )
-    again = f"torcs-lab run {experiment} --resume"
-    if experiments != Path("experiments.toml"):
-        again += f" --experiments {experiments}"
     raise typer.Exit(_print_finished(finished, again))
+
+
+def _check_request(seeds: str | None, steps: int | None, workers: int | None,
+                   device: str | None, db: str | None) -> None:
+    from torcs_lab.db.errors import DatabaseError
+    from torcs_lab.experiments.requests import RunRequestError, check_run_request
+
+    try:
+        check_run_request(workers=workers, seeds=parse_seeds(seeds), steps=steps,
+                          device=device, db_url=db)
+    except (RunRequestError, DatabaseError) as e:
+        raise fail(str(e)) from None
+
+
+def _train_on_ray(engine: Any, db: str | None, todo: list[int] | None, req: _RayRequest,
+                  trainer: str | None, device: str | None, again: str | None, *,
+                  experiment: str | None = None, wait: bool = False,
+                  max_runs: int | None = None, stale_after: float | None = None) -> int:
+    from torcs_lab.experiments.progress import RunProgress
+    from torcs_lab.experiments.ray_executor import execute_on_ray
+
+    o = req.options
+    what = f"{len(todo)} run(s)" if todo is not None else "the queue"
+    console.print(f"training {what} on Ray, {o.run_cpus:g} CPU(s)"
+                  + (f" and {o.run_gpus:g} GPU(s)" if o.run_gpus else "") + " per run"
+                  + (f", at most {o.max_in_flight} at once" if o.max_in_flight else "")
+                  + f"; results in {shown_db_url(db)}", highlight=False)
+    with RunProgress(err, names=_names(engine)) as prog:
+        rep = execute_on_ray(db_url(db), todo, options=o, experiment=experiment, wait=wait,
+                             trainer_spec=trainer, device=device, sink=prog.sink,
+                             max_runs=max_runs, stale_after_s=stale_after)
+    if todo is None and not rep.finished:
+        console.print("the queue is empty")
+    return _print_finished(rep.finished, again)
 
 
 def queue_cmd(
@@ -230,6 +380,12 @@ def worker_cmd(
         help="A dead worker's run is marked failed after this many claims.",
     ),
     device: Device | None = device_option(None, "Torch device (default: each run's config)."),
+    executor: Executor = executor_option(),
+    ray_address: str = ray_address_option(),
+    run_cpus: float = run_cpus_option(),
+    run_gpus: float = run_gpus_option(),
+    storage: str = storage_option(),
+    ray_dashboard: bool = ray_dashboard_option(),
     db: str = db_option(),
     trainer: str = trainer_option(),
 ) -> None:
@@ -237,10 +393,28 @@ def worker_cmd(
 
     Start several (also on several machines sharing a PostgreSQL URL); a claim is atomic,
     so no two workers ever train the same run. Ctrl-C cancels the current run cleanly.
+    With `--executor ray` this one command trains every queued run as a Ray task, as many
+    at once as the cluster has room for (docs/cluster.md).
     """
     from torcs_lab.experiments.progress import RunProgress
     from torcs_lab.experiments.runner import run_worker
+    from torcs_lab.experiments.storage import StorageError, parse_storage
 
+    if executor == "ray":
+        _check_request(None, None, None, device, db)
+        ray_req = _RayRequest(ray_address, run_cpus, run_gpus, storage, ray_dashboard, db,
+                              max_attempts=max_attempts)
+        try:
+            engine = open_db(db)
+            raise typer.Exit(_train_on_ray(engine, db, None, ray_req, trainer, device, None,
+                                           experiment=experiment, wait=wait,
+                                           max_runs=max_runs, stale_after=stale_after))
+        finally:
+            ray_req.close()
+    try:
+        st = parse_storage(storage)
+    except StorageError as e:
+        raise fail(str(e)) from None
     engine = open_db(db)
     with RunProgress(err, names=_names(engine)) as prog:
         summary = run_worker(
@@ -253,6 +427,7 @@ def worker_cmd(
             max_attempts=max_attempts,
             max_runs=max_runs,
             sink=prog.sink,
+            storage=st,
         )
     if not summary.finished:
         console.print("the queue is empty")

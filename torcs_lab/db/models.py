@@ -98,6 +98,9 @@ class Run(Base):
     # A random id unique to the run (migration 0004): the key of its checkpoint folder
     # (runs/run<ID>-<UID12>), recorded in every checkpoint; see experiments.queue.
     uid: Mapped[str | None] = mapped_column(String(32), default=new_run_uid, nullable=True)
+    # One entry per attempt (migration 0006): which node trained it (the Ray executor:
+    # node id, address, host, worker, started, ended, status); see experiments.queue.
+    nodes: Mapped[list[dict[str, Any]] | None] = mapped_column(JSON, nullable=True)
 
     experiment: Mapped[Experiment] = relationship(back_populates="runs")
 

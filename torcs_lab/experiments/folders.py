@@ -54,7 +54,8 @@ def _owner(path: Path) -> dict[str, object] | None:
     return data if isinstance(data, dict) else None
 
 
-def _write_owner(path: Path, run_id: int, uid: str, engine: Engine) -> None:
+def write_owner_file(path: Path, run_id: int, uid: str, engine: Engine) -> None:
+    """``run.json`` in ``path``: whose folder this is (run, uid, database)."""
     if (path / OWNER_FILE).is_file():
         return
     data = {"run": f"run{run_id}", "run_uid": uid, "database": mask_url(engine.url),
@@ -64,19 +65,20 @@ def _write_owner(path: Path, run_id: int, uid: str, engine: Engine) -> None:
     os.replace(tmp, path / OWNER_FILE)
 
 
-def prepare_start(engine: Engine, run_id: int, resume: bool) -> Path:
+def prepare_start(engine: Engine, run_id: int, resume: bool, root: Path | None = None) -> Path:
     """Before training: the run's checkpoint folder, made and marked as the run's. When not
     resuming (a restart from scratch) drop what an earlier attempt left: its episodes,
     periodic evaluations and checkpoints, but only in a folder that is this run's own
     (a legacy ``runs/run<ID>`` folder may be another database's: it is left alone and the
-    run moves to its own folder)."""
+    run moves to its own folder). ``root``: where the run's own folder goes (``--storage``;
+    default ``runs_root``); a resume keeps the folder the run recorded."""
     with engine.begin() as conn:
         cdir, uid = conn.execute(
             select(Run.checkpoint_dir, Run.uid).where(Run.id == run_id)).one()
         if not uid:
             uid = new_run_uid()
             conn.execute(update(Run).where(Run.id == run_id).values(uid=uid))
-        own = runs_root(engine) / run_folder_name(run_id, uid)
+        own = (root or runs_root(engine)) / run_folder_name(run_id, uid)
         if not cdir:
             cdir = str(own)
         elif not resume:
@@ -103,7 +105,7 @@ def prepare_start(engine: Engine, run_id: int, resume: bool) -> Path:
         shutil.rmtree(path)
     path.mkdir(parents=True, exist_ok=True)
     if mine:
-        _write_owner(path, run_id, uid, engine)
+        write_owner_file(path, run_id, uid, engine)
     return path
 
 

@@ -43,11 +43,12 @@ from torcs_lab.experiments.problems import (
     friendly_error,
     has_path,
 )
+from torcs_lab.experiments.study import StudyError, StudySpec, parse_study
 
 DEFAULT_EXPERIMENTS_FILE = Path("experiments.toml")
 
 DEFAULTS_META = {"seeds"}
-EXPERIMENT_META = {"description", "figure", "seeds", "variants"}
+EXPERIMENT_META = {"description", "figure", "seeds", "variants", "tune"}
 VARIANT_META = {"label", "description", "seeds"}
 DEFAULT_VARIANT = "default"
 
@@ -85,6 +86,7 @@ class Experiment:
     description: str
     figure: int | None
     variants: dict[str, Variant]
+    study: StudySpec | None = None  # its [experiments.NAME.tune] table (torcs-lab tune)
 
     def runs(
         self,
@@ -380,7 +382,18 @@ def load_experiments(
             variants[vname] = Variant(
                 vname, label, str(vdata.get("description", "")), v_seeds, configs
             )
-        result.experiments[ename] = Experiment(ename, description, figure, variants)
+        study = None
+        if "tune" in edata and variants:
+            try:
+                study = parse_study(edata["tune"], {v.name: v.configs[v.seeds[0]]
+                                                    for v in variants.values()})
+            except StudyError as e:
+                for key, msg in e.problems:
+                    if key[:1] == ("space",) and len(key) > 1:
+                        problem(msg, (*etable, "tune", "space"), (key[1],), ename)
+                    else:
+                        problem(msg, (*etable, "tune"), key, ename)
+        result.experiments[ename] = Experiment(ename, description, figure, variants, study)
     if problems:
         raise ConfigError(problems)
     return result

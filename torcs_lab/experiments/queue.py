@@ -74,6 +74,17 @@ def _dead_values(worker: str | None, why: str) -> dict[str, object]:
             "error": f"re-queued to resume from its last checkpoint: worker {worker} {why}"}
 
 
+def _lost_attempt(nodes: list[dict[str, object]] | None, worker: str | None
+                  ) -> list[dict[str, object]] | None:
+    """``runs.nodes`` with the open entry of ``worker``'s attempt closed as ``lost`` (None:
+    nothing to change)."""
+    if not nodes or nodes[-1].get("worker") != worker or nodes[-1].get("status") is not None:
+        return None
+    out = [dict(n) for n in nodes]
+    out[-1].update(ended=utcnow().isoformat(timespec="seconds"), status="lost")
+    return out
+
+
 def queue_runs(
     engine: Engine,
     planned: list[PlannedRun],
@@ -124,8 +135,11 @@ def queue_runs(
                         if gone or silent:
                             why = ("died (its process is gone)" if gone else
                                    f"sent no heartbeat for {stale:.0f} s")
+                            closed = _lost_attempt(r.nodes, r.worker_id)
                             for k, v in _dead_values(r.worker_id, why).items():
                                 setattr(r, k, v)
+                            if closed is not None:
+                                r.nodes = closed
                             result.revived.append(r.id)
                             result.messages.append(
                                 f"run{r.id} was still marked running, but its worker "
@@ -182,8 +196,11 @@ def claim_next(
     run_ids: list[int] | None = None,
     experiment: str | None = None,
     provenance: dict[str, object] | None = None,
+    attempt: dict[str, object] | None = None,
 ) -> int | None:
-    """Claim the oldest queued run (of ``run_ids`` / ``experiment`` if given); its id or None."""
+    """Claim the oldest queued run (of ``run_ids`` / ``experiment`` if given); its id or None.
+    ``attempt``: where this attempt runs (node, address, ...), appended to ``runs.nodes``
+    in the claim's transaction, with the attempt number, the worker and the time."""
     for _ in range(20):  # another worker may win a candidate: try the next one
         with engine.begin() as conn:
             q = select(Run.id).where(Run.status == "queued").order_by(Run.id).limit(1)
@@ -212,8 +229,75 @@ def claim_next(
                 )
             )
             if res.rowcount == 1:
+                if attempt is not None:
+                    _append_attempt(conn, int(run_id), worker_id, now, attempt)
                 return int(run_id)
     return None
+
+
+def _append_attempt(conn: Connection, run_id: int, worker_id: str, now: object,
+                    attempt: dict[str, object]) -> None:
+    row = conn.execute(select(Run.attempts, Run.nodes).where(Run.id == run_id)).one()
+    entry = {"attempt": int(row.attempts), **attempt, "worker": worker_id,
+             "started": now.isoformat(timespec="seconds"),  # type: ignore[attr-defined]
+             "ended": None, "status": None}
+    conn.execute(update(Run).where(Run.id == run_id)
+                 .values(nodes=[*(row.nodes or []), entry]))
+
+
+def end_attempt(engine: Engine, run_id: int, worker_id: str, status: str) -> None:
+    """Fill in ``ended`` and ``status`` of the ``runs.nodes`` entry of ``worker_id``'s
+    attempt (the outcome of that attempt: done, failed, cancelled, lost, ...)."""
+    with engine.begin() as conn:
+        nodes = conn.scalar(select(Run.nodes).where(Run.id == run_id))
+        if not nodes:
+            return
+        nodes = [dict(n) for n in nodes]
+        for n in reversed(nodes):
+            if n.get("worker") == worker_id:
+                n["ended"] = utcnow().isoformat(timespec="seconds")
+                n["status"] = status
+                break
+        else:
+            return
+        conn.execute(update(Run).where(Run.id == run_id).values(nodes=nodes))
+
+
+def take_over_dead_attempt(engine: Engine, run_id: int, marker: str, why: str) -> bool:
+    """A run still marked running by an earlier attempt whose worker id contains
+    ``marker`` (the same job: Ray starts an attempt again only once the last one is dead)
+    is re-queued to resume from its last checkpoint. True if it was."""
+    with engine.begin() as conn:
+        row = conn.execute(select(Run.status, Run.worker_id, Run.nodes)
+                           .where(Run.id == run_id)).one_or_none()
+        if row is None or row.status != "running" or marker not in (row.worker_id or ""):
+            return False
+        values = _dead_values(row.worker_id, why)
+        closed = _lost_attempt(row.nodes, row.worker_id)
+        if closed is not None:
+            values["nodes"] = closed
+        res = conn.execute(update(Run).where(Run.id == run_id, Run.status == "running",
+                                             Run.worker_id == row.worker_id).values(**values))
+        return res.rowcount == 1
+
+
+def end_dead_attempt(engine: Engine, run_id: int, marker: str, status: str,
+                     error: str) -> bool:
+    """Give ``status`` (failed, cancelled) to a run still marked running by an attempt
+    whose worker id contains ``marker`` and that is dead and will not be tried again (its
+    retries are used up, or it was killed)."""
+    with engine.begin() as conn:
+        row = conn.execute(select(Run.status, Run.worker_id, Run.nodes)
+                           .where(Run.id == run_id)).one_or_none()
+        if row is None or row.status != "running" or marker not in (row.worker_id or ""):
+            return False
+        values: dict[str, object] = {"status": status, "finished": utcnow(), "error": error}
+        closed = _lost_attempt(row.nodes, row.worker_id)
+        if closed is not None:
+            values["nodes"] = closed
+        res = conn.execute(update(Run).where(Run.id == run_id, Run.status == "running",
+                                             Run.worker_id == row.worker_id).values(**values))
+        return res.rowcount == 1
 
 
 def _update_owned(conn: Connection, run_id: int, worker_id: str, values: dict[str, object]) -> bool:
@@ -271,11 +355,10 @@ def requeue_stale(
     changed: list[tuple[int, str]] = []
     with engine.begin() as conn:
         rows = conn.execute(
-            select(Run.id, Run.attempts, Run.worker_id, Run.started, Run.heartbeat).where(
-                Run.status == "running"
-            )
+            select(Run.id, Run.attempts, Run.worker_id, Run.started, Run.heartbeat,
+                   Run.nodes).where(Run.status == "running")
         ).all()
-        for run_id, attempts, worker, started, beat in rows:
+        for run_id, attempts, worker, started, beat, nodes in rows:
             gone = worker_state(worker, started) == "dead"
             if not gone and not (beat is not None and beat < cutoff):
                 continue
@@ -290,6 +373,9 @@ def requeue_stale(
                 }
             else:
                 vals = _dead_values(worker, why)
+            closed = _lost_attempt(nodes, worker)
+            if closed is not None:
+                vals["nodes"] = closed
             res = conn.execute(
                 update(Run)
                 .where(Run.id == run_id, Run.status == "running", Run.worker_id == worker)

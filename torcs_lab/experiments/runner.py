@@ -51,12 +51,17 @@ from torcs_lab.common.records import Trainer
 from torcs_lab.db.engine import open_engine
 from torcs_lab.db.models import Run
 from torcs_lab.experiments.context import DbRunContext, Sink, StopFlag
-from torcs_lab.experiments.folders import prepare_start
 from torcs_lab.experiments.queue import (
     DEFAULT_MAX_ATTEMPTS,
     claim_next,
+    end_attempt,
     finish_run,
     requeue_stale,
+)
+from torcs_lab.experiments.storage import (
+    MirroredRunContext,
+    Storage,
+    prepare_run_storage,
 )
 from torcs_lab.experiments.workers import default_stale_s, new_worker_id
 from torcs_lab.paths import REPO_ROOT
@@ -185,25 +190,37 @@ def execute_run(
     stop: StopFlag,
     sink: Sink | None,
     heartbeat_s: float,
+    storage: Storage | None = None,
+    context_class: type[MirroredRunContext] | None = None,
+    attempt_log: bool = False,
 ) -> str:
-    """Train one claimed run to its final status (done / failed / cancelled)."""
+    """Train one claimed run to its final status (done / failed / cancelled).
+    ``storage``: where a run starting from scratch keeps its checkpoints (``--storage``;
+    default: the folder next to the database). ``context_class``: a ``RunContext`` that
+    does more (Ray Tune's trials report their metrics through it). ``attempt_log``: fill
+    in the outcome of this attempt in ``runs.nodes``."""
     with engine.connect() as conn:
         row = conn.execute(select(Run.config, Run.resume).where(Run.id == run_id)).one()
     config = RunConfig.model_validate(row.config)
     resume = bool(row.resume)
     status, error = "done", None
     try:
-        cdir = prepare_start(engine, run_id, resume)
+        prepared = prepare_run_storage(engine, run_id, resume, storage or Storage(), worker_id)
     except Exception as e:  # noqa: BLE001 - e.g. a folder that is another run's
         status, error = "failed", f"{type(e).__name__}: {e}"
         finish_run(engine, run_id, worker_id, status, error)
+        if attempt_log:
+            end_attempt(engine, run_id, worker_id, status)
         if sink:
             sink({"type": "end", "run": run_id, "status": status, "error": error})
         return status
     with engine.connect() as conn:
         uid = conn.scalar(select(Run.uid).where(Run.id == run_id)) or ""
-    ctx = DbRunContext(engine, run_id, worker_id, cdir, resume, stop, sink, heartbeat_s,
-                       run_uid=uid)
+    cls = context_class or (MirroredRunContext if prepared.remote else DbRunContext)
+    ctx = cls(engine, run_id, worker_id, prepared.checkpoint_dir, resume, stop, sink,
+              heartbeat_s, run_uid=uid)
+    if isinstance(ctx, MirroredRunContext):
+        ctx.remote = prepared.remote
     if sink:
         sink({"type": "start", "run": run_id, "total": config.steps, "resume": resume})
     ctx.start()
@@ -227,6 +244,8 @@ def execute_run(
         status = "lost"  # someone else holds it now: leave the row alone
     elif not finish_run(engine, run_id, worker_id, status, error, ctx.steps_done):
         status = "lost"
+    if attempt_log:
+        end_attempt(engine, run_id, worker_id, status)
     if sink:
         sink({"type": "end", "run": run_id, "status": status, "error": error})
     return status
@@ -248,6 +267,7 @@ def run_worker(
     sink: Sink | None = None,
     stop: StopFlag | None = None,
     worker_id: str | None = None,
+    storage: Storage | None = None,
 ) -> WorkerSummary:
     """Drain the queue: claim, train and finish runs until none is left (or, with ``wait``,
     until stopped). ``run_ids``/``experiment`` restrict what is claimed. Stale runs (a dead
@@ -289,6 +309,7 @@ def run_worker(
                     stop=stop,
                     sink=sink,
                     heartbeat_s=heartbeat_s,
+                    storage=storage,
                 )
         except KeyboardInterrupt:
             summary.interrupted = True
@@ -325,6 +346,7 @@ def run_runs(
     sink: Sink | None = None,
     heartbeat_s: float | None = None,
     stale_after_s: float | None = None,
+    storage: Storage | None = None,
 ) -> dict[int, str]:
     """Execute queued ``run_ids`` with ``workers`` worker processes (1: in this process).
     Returns run id -> final status. Ctrl-C stops every run cleanly (cancelled)."""
@@ -334,6 +356,7 @@ def run_runs(
         device=device,
         heartbeat_s=heartbeat_s,
         stale_after_s=stale_after_s,
+        storage=storage,
     )
     if workers < 1:
         raise ValueError(f"workers = {workers}: need at least 1 worker process")
