@@ -56,3 +56,16 @@ def test_reading_commands_import_neither_torch_nor_plotnine(workdir: Path) -> No
     # compare of runs with episodes draws the overlay: plotnine now, still no torch
     assert "overlay: " in results[-1]["output"]
     assert "plotnine" in results[-1]["loaded"] and "torch" not in results[-1]["loaded"]
+
+
+def test_runs_and_show_import_neither_pandas_nor_alembic(workdir: Path) -> None:
+    """`runs` and `show` read the runs row and SQL aggregates (no pandas) and check the
+    schema by plain SQL (Alembic only when a migration has to run)."""
+    invoke("run", "single-vs-multi-track", "--seeds", "0")
+    first, second = _loaded_after([["runs"], ["show", "run1"]], workdir)
+    assert "pandas" not in first["loaded"] and "pandas" not in second["loaded"]
+    proc = subprocess.run([sys.executable, "-c", SCRIPT.replace(
+        '("torch", "plotnine", "pandas", "sqlalchemy")', '("alembic", "pydantic")'),
+        json.dumps([["runs"]])], cwd=workdir, capture_output=True, text=True, timeout=300)
+    (r,) = json.loads(proc.stdout.splitlines()[-1])
+    assert r["code"] == 0 and "alembic" not in r["loaded"], r

@@ -202,3 +202,14 @@ def test_new_runs_get_their_own_uid(db_url: str) -> None:
     ids = queue_runs(engine, [PlannedRun("e", "v", s, cfg) for s in (0, 1)]).queued
     uids = [run_uid(engine, i) for i in ids]
     assert len(set(uids)) == 2 and all(u and len(u) == 32 for u in uids)
+
+
+def test_heads_read_off_the_files_equal_alembics() -> None:
+    """Start-up reads the head revision off the migration files (no Alembic import); it
+    must be what Alembic itself says."""
+    from alembic.script import ScriptDirectory
+
+    from torcs_lab.db.engine import _heads_from_files, alembic_config
+
+    assert _heads_from_files() == tuple(sorted(ScriptDirectory.from_config(
+        alembic_config()).get_heads())) == (HEAD,)

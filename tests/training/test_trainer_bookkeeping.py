@@ -148,3 +148,44 @@ def test_repeated_crashes_fail_the_run(tmp_path: Path) -> None:
     with pytest.raises(RuntimeError, match="3 consecutive episodes"):
         DDPGTrainer(env_factory=lambda c: _CrashingStandIn({1, 2, 3})).train(
             cfg, LocalRunContext(checkpoint_dir=tmp_path))
+
+
+class _KilledAfter(LocalRunContext):
+    """A context whose process 'dies' (an exception nothing catches) after N episodes."""
+
+    def __init__(self, episodes: int, **kw: object) -> None:
+        super().__init__(**kw)  # type: ignore[arg-type]
+        self.die_after = episodes
+
+    def record_episode(self, episode: object) -> None:
+        super().record_episode(episode)  # type: ignore[arg-type]
+        if len(self.episodes) >= self.die_after:
+            raise SystemExit("killed")
+
+
+def test_a_kill_between_episode_checkpoints_loses_at_most_the_time_interval(
+        tmp_path: Path) -> None:
+    # checkpoint_every 1000 episodes: only the wall-clock checkpoint (every episode here,
+    # checkpoint_every_s=0) can keep the work of a run killed at its 4th episode
+    cfg = _config(checkpoint_every=1000)
+    whole = LocalRunContext(checkpoint_dir=tmp_path / "whole")
+    DDPGTrainer(env_factory=lambda c: StandInTorcsEnv(c.tracks[0]),
+                checkpoint_every_s=None).train(cfg, whole)
+
+    part = tmp_path / "part"
+    killed = _KilledAfter(4, checkpoint_dir=part)
+    with pytest.raises(SystemExit):
+        DDPGTrainer(env_factory=lambda c: StandInTorcsEnv(c.tracks[0]),
+                    checkpoint_every_s=0.0).train(cfg, killed)
+    state = ckpt.load_state(part)
+    assert state.episode == 3  # the 4th episode's checkpoint came after the kill
+    assert not (part / "best.pt").exists()  # the clock never chooses the best agent
+
+    resumed = LocalRunContext(checkpoint_dir=part, resume=True)
+    _trainer().train(cfg, resumed)
+    assert resumed.resumed_at == (3, state.global_step)
+    both = killed.episodes[:3] + resumed.episodes
+    assert [(e.index, e.global_step, e.track, e.length) for e in both] == \
+        [(e.index, e.global_step, e.track, e.length) for e in whole.episodes]
+    assert [e.episode_return for e in both] == pytest.approx(
+        [e.episode_return for e in whole.episodes], rel=1e-6)

@@ -180,6 +180,11 @@ def alembic_config(url: str | None = None):  # type: ignore[no-untyped-def]
 
 @lru_cache(maxsize=1)
 def head_revisions() -> tuple[str, ...]:
+    """The migrations' head revision(s): read off the files when they declare them plainly
+    (no Alembic import), else from Alembic's script directory."""
+    heads = _heads_from_files()
+    if heads is not None:
+        return heads
     from alembic.script import ScriptDirectory
 
     return tuple(sorted(ScriptDirectory.from_config(alembic_config()).get_heads()))
@@ -239,7 +244,7 @@ def upgrade(engine: Engine, revision: str = "head") -> bool:
     """
     if revision == "head":
         stored = _stored_revisions(engine)
-        if stored is not None and stored == (_heads_from_files() or head_revisions()):
+        if stored is not None and stored == head_revisions():
             return False
     from alembic import command
 

@@ -16,7 +16,11 @@ One run = the run's resolved ``RunConfig`` + a ``DDPGAgent`` + a ``TorcsEnv``:
   transitions up to the previous step, not the one being simulated;
 - checkpoints every ``config.checkpoint_every`` episodes (counted from episode 0,
   so an interrupted run checkpoints on the same episodes as an uninterrupted one), at
-  the end and when stopped (``torcs_lab.training.checkpoints``);
+  the end and when stopped (``torcs_lab.training.checkpoints``); and, so that a killed
+  run loses minutes rather than episodes (50 episodes of 1500-2000 steps are an hour),
+  also after any episode that ends more than ``checkpoint_every_s`` seconds after the
+  last checkpoint: that one writes ``latest`` only, not ``best``, so the wall clock never
+  changes what a run keeps;
 - a stop mid-episode forgets that episode: the agent returns to its snapshot of the
   episode's start (``DDPGAgent.snapshot``/``rollback``) and that is what the stop
   checkpoint holds, so stop + resume gives the uninterrupted run's episodes bit for bit;
@@ -66,6 +70,7 @@ STOP_POLL_EVERY = 50  # steps between ctx.should_stop() polls
 HEARTBEAT_EVERY = 500
 PROGRESS_EVERY = 250
 MAX_ENV_ERRORS = 3  # consecutive episodes lost to simulator errors before the run fails
+CHECKPOINT_EVERY_S = 600.0  # a kill loses at most ~10 min (+ one episode) of training
 
 
 class DDPGTrainer:
@@ -78,12 +83,16 @@ class DDPGTrainer:
     paper's networks at batch 32 run fastest on one core, and parallel runs
     then do not fight over cores); ``None`` leaves torch's setting alone.
     ``env_factory`` builds the environment (default: the real ``TorcsEnv``).
+    ``checkpoint_every_s``: the most seconds of training a kill can lose (checked at the
+    end of each episode); ``None`` checkpoints on ``config.checkpoint_every`` only.
     """
 
     def __init__(self, device: str = "cpu", show_progress: bool = False, *,
                  threads: int | None = 1,
-                 env_factory: Callable[[RunConfig], Any] | None = None) -> None:
+                 env_factory: Callable[[RunConfig], Any] | None = None,
+                 checkpoint_every_s: float | None = CHECKPOINT_EVERY_S) -> None:
         self.device = device
+        self.checkpoint_every_s = checkpoint_every_s
         self.show_progress = show_progress
         self.threads = threads
         self.env_factory = env_factory or make_env
@@ -155,8 +164,8 @@ class DDPGTrainer:
                     ctx: RunContext, *, regular: bool = True) -> None:
         """Write ``latest`` (the old one becomes ``previous``). ``regular`` checkpoints (every
         ``checkpoint_every`` episodes and at the run's end) also consider ``best``; the
-        extra one written when a run is stopped does not, so that a stopped and resumed
-        run keeps the same ``best`` as an uninterrupted one."""
+        extra ones (when a run is stopped, every ``checkpoint_every_s``) do not, so that a
+        stopped and resumed run keeps the same ``best`` as an uninterrupted one."""
         if ctx.lost:
             return  # the run was taken over by another worker: the folder is theirs now
         state.track_rng = rng.bit_generator.state
@@ -204,7 +213,7 @@ class DDPGTrainer:
         bar = ProgressBar(config.steps, state.global_step) if self.show_progress else None
         stopped = False
         consecutive_errors = 0
-        stats.loop_start = time.monotonic()
+        stats.loop_start = last_checkpoint = time.monotonic()
         rate_t, rate_step = stats.loop_start, state.global_step
         steps_per_s = 0.0
         try:
@@ -333,6 +342,11 @@ class DDPGTrainer:
                     ctx.record_evaluations(evaluator.run(agent, builder, state.global_step))
                 if state.episode % config.checkpoint_every == 0:  # counted from episode 0
                     self._checkpoint(agent, state, rng, ctx)
+                    last_checkpoint = time.monotonic()
+                elif (self.checkpoint_every_s is not None
+                      and time.monotonic() - last_checkpoint >= self.checkpoint_every_s):
+                    self._checkpoint(agent, state, rng, ctx, regular=False)
+                    last_checkpoint = time.monotonic()
                 if not stopped and ctx.should_stop():
                     stopped = True
             state.finished = state.global_step >= config.steps
