@@ -13,8 +13,10 @@ pytestmark = pytest.mark.torcs
 
 
 def test_bench_train_json(torcs_robot: None) -> None:
-    res = CliRunner().invoke(app, ["bench", "train", "--steps", "100", "--warmup", "40",
-                                   "--runs", "2", "--repeats", "1", "--json"])
+    # a 100-transition replay fills within the 540 steps: the memory samples show it
+    res = CliRunner().invoke(app, ["bench", "train", "--steps", "500", "--warmup", "40",
+                                   "--runs", "2", "--repeats", "1", "--buffer-size", "100",
+                                   "--json"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.output.strip().splitlines()[-1])
     assert out["settings"]["runs"] == 2 and out["settings"]["batch_size"] == 32
@@ -24,3 +26,10 @@ def test_bench_train_json(torcs_robot: None) -> None:
         out["parallel_steps_per_s"] / out["steps_per_s"])
     assert len(out["single_samples"]) == 1 and len(out["parallel_samples"]) == 1
     assert set(out["machine"]) == {"cpu", "cores", "python", "torch", "load_avg_1m"}
+    mem = out["memory"]
+    assert (mem["replay_capacity"], mem["replay_filled"]) == (100, 100)
+    assert out["settings"]["buffer_size"] == 100
+    steps = [step for step, _mb in mem["rss_mb_by_step"]]
+    assert steps == sorted(steps) and steps[0] == 0 and steps[-1] >= 500
+    assert all(mb > 0 for _step, mb in mem["rss_mb_by_step"])
+    assert mem["peak_rss_mb"] >= max(mb for _step, mb in mem["rss_mb_by_step"])

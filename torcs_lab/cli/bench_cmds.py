@@ -166,6 +166,10 @@ def bench_train(
     warmup: int = typer.Option(DEFAULT_WARMUP, "--warmup", min=32,
                                help="Warm-up steps (no updates) before the measured steps."),
     track: str = typer.Option(DEFAULT_TRACK, "--track", metavar="TRACK", help="Track driven."),
+    buffer_size: int = typer.Option(None, "--buffer-size", min=32, metavar="N",
+                                    help="Replay capacity (default: the agent's, 100,000); "
+                                    "below --steps + --warmup the buffer fills and the "
+                                    "memory line shows a full buffer's cost."),
     as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
 ) -> None:
     """End-to-end training steps/s on real TORCS: env + one update per step.
@@ -179,7 +183,8 @@ def bench_train(
 
     check_track(track)
     res = run_bench(steps, runs, repeats, warmup, track,
-                    progress=None if as_json else lambda m: typer.echo(m, err=True))
+                    progress=None if as_json else lambda m: typer.echo(m, err=True),
+                    buffer_size=buffer_size)
     if as_json:
         typer.echo(json.dumps(res))
         return
@@ -201,6 +206,12 @@ def bench_train(
                    "steps/s   samples " + ", ".join(f"{x:.1f}" for x in res["parallel_samples"]))
         typer.echo(f"ratio parallel/single: {res['parallel_ratio']:.2f}x "
                    f"(ideal {s['runs']}.00x)")
+    mem = res["memory"]
+    if mem:
+        by_step = ", ".join(f"{step}: {mb:.0f}" for step, mb in mem["rss_mb_by_step"])
+        typer.echo(f"memory of 1 run: peak RSS {mem['peak_rss_mb']:.0f} MiB; replay "
+                   f"{mem['replay_filled']:,}/{mem['replay_capacity']:,} transitions at the "
+                   f"end; RSS MiB by step {by_step}")
 
 
 @bench_app.command("db")

@@ -12,11 +12,18 @@ trainer's overlap). The rate counts the steps after the first
 update (env step + action + reward + replay write + one update each), so the
 warm-up does not flatter it. ``--runs K`` starts K such processes at once
 (behind a barrier) and reports their summed steps over the common wall time.
+
+Memory: each run samples its resident set every 250 steps (``/proc/self/statm``) and
+reports its peak (``getrusage``), next to what its replay buffer holds: the buffer is
+allocated lazily (zeroed pages), so the resident set grows as it fills, and
+``--buffer-size`` small enough to fill within ``--steps`` shows the full-buffer cost.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
+import resource
 import statistics
 import tempfile
 import time
@@ -30,35 +37,62 @@ DEFAULT_STEPS = 3000
 DEFAULT_WARMUP = 200
 
 
-def bench_config(steps: int, warmup: int, track: str, seed: int = 0) -> Any:
+def bench_config(steps: int, warmup: int, track: str, seed: int = 0,
+                 buffer_size: int | None = None) -> Any:
     """The run config of one measurement (paper defaults apart from length and warm-up)."""
     from torcs_lab.common.config import RunConfig
 
+    agent: dict[str, Any] = {"warmup_steps": warmup}
+    if buffer_size is not None:
+        agent["buffer_size"] = buffer_size
     return RunConfig.model_validate({
         "tracks": [track], "steps": steps + warmup, "seed": seed,
-        "agent": {"warmup_steps": warmup}, "checkpoint_every": 1_000_000,
+        "agent": agent, "checkpoint_every": 1_000_000,
     })
 
 
-def _one_run(args: tuple[int, int, str, int, Any]) -> dict[str, float]:
-    steps, warmup, track, seed, barrier = args
+def _rss_mb() -> float:
+    """This process's resident set now, MiB (Linux)."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+
+
+def _one_run(args: tuple[int, int, str, int, Any, int | None]) -> dict[str, Any]:
+    steps, warmup, track, seed, barrier, buffer_size = args
     import torch
 
     torch.set_num_threads(1)
     from torcs_lab.training.context import LocalRunContext
     from torcs_lab.training.trainer import DDPGTrainer
 
-    config = bench_config(steps, warmup, track, seed)
+    class _SamplingContext(LocalRunContext):
+        """Samples the resident set at each progress report (every 250 steps)."""
+
+        rss: list[tuple[int, float]]
+
+        def progress(self, step: int, total: int, **fields: object) -> None:
+            super().progress(step, total, **fields)
+            self.rss.append((step, round(_rss_mb(), 1)))
+
+    config = bench_config(steps, warmup, track, seed, buffer_size)
     with tempfile.TemporaryDirectory(prefix="bench-train-") as d:
-        ctx = LocalRunContext(checkpoint_dir=Path(d))
-        trainer = DDPGTrainer(device="cpu", threads=1)
+        ctx = _SamplingContext(checkpoint_dir=Path(d))
+        ctx.rss = [(0, round(_rss_mb(), 1))]
+        trainer = DDPGTrainer(device="cpu", threads=1, checkpoint_every_s=None)
         if barrier is not None:
             barrier.wait()
         trainer.train(config, ctx)
         s = trainer.last_stats
         return {"steps": s.steps - s.learn_start_step, "start": s.learn_start,
                 "end": s.loop_end, "episodes": s.episodes,
-                "steps_per_s": s.learn_steps_per_s, "all_steps_per_s": s.steps_per_s}
+                "steps_per_s": s.learn_steps_per_s, "all_steps_per_s": s.steps_per_s,
+                "peak_rss_mb": _peak_rss_mb(), "rss_mb": ctx.rss,
+                "replay_capacity": config.agent.buffer_size,
+                "replay_filled": min(s.steps, config.agent.buffer_size)}
 
 
 def _learner_only(args: tuple[int, int, str]) -> float:
@@ -94,39 +128,58 @@ def measure_learner(steps: int, warmup: int, track: str) -> float:
         return pool.map(_learner_only, [(steps, warmup, track)])[0]
 
 
-def measure(steps: int, runs: int, warmup: int, track: str) -> dict[str, Any]:
+def measure(steps: int, runs: int, warmup: int, track: str,
+            buffer_size: int | None = None) -> dict[str, Any]:
     """One repeat: ``runs`` processes at once; the summed rate over the common wall time."""
     ctx = mp.get_context("spawn")  # a clean interpreter: no inherited torch threads
     with ctx.Manager() as manager:
         barrier = manager.Barrier(runs) if runs > 1 else None
-        with ctx.Pool(runs) as pool:
-            out = pool.map(_one_run, [(steps, warmup, track, i, barrier) for i in range(runs)])
+        with ctx.Pool(runs, maxtasksperchild=1) as pool:  # one run per process: its own peak
+            out = pool.map(_one_run, [(steps, warmup, track, i, barrier, buffer_size)
+                                      for i in range(runs)])
     # time.monotonic is CLOCK_MONOTONIC: one clock for all processes of the machine
     wall = max(o["end"] for o in out) - min(o["start"] for o in out)
     total = sum(o["steps"] for o in out)
+    first = out[0]
     return {"steps_per_s": total / wall if wall > 0 else 0.0,
             "per_run_steps_per_s": [o["steps_per_s"] for o in out],
-            "episodes": [o["episodes"] for o in out]}
+            "episodes": [o["episodes"] for o in out],
+            "memory": {"peak_rss_mb": max(o["peak_rss_mb"] for o in out),
+                       "rss_mb_by_step": _thin(first["rss_mb"], 12),
+                       "replay_capacity": first["replay_capacity"],
+                       "replay_filled": first["replay_filled"]}}
+
+
+def _thin(samples: list[tuple[int, float]], keep: int) -> list[tuple[int, float]]:
+    """At most ``keep`` samples, evenly spaced, the first and the last included."""
+    if len(samples) <= keep:
+        return samples
+    idx = {round(i * (len(samples) - 1) / (keep - 1)) for i in range(keep)}
+    return [samples[i] for i in sorted(idx)]
 
 
 def run_bench(steps: int, runs: int, repeats: int, warmup: int, track: str,
-              progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+              progress: Callable[[str], None] | None = None,
+              buffer_size: int | None = None) -> dict[str, Any]:
     """Run the benchmark; returns the result dict (what ``--json`` prints).
 
     ``progress(message)`` is told what is measured next.
     """
     say = progress or (lambda _msg: None)
     single, parallel, learner = [], [], []
+    memory: dict[str, Any] = {}
     t0 = time.monotonic()
     info = machine_info()
     for r in range(repeats):
         say(f"repeat {r + 1}/{repeats}: learner alone ...")
         learner.append(measure_learner(steps, warmup, track))
         say(f"repeat {r + 1}/{repeats}: 1 run ...")
-        single.append(measure(steps, 1, warmup, track)["steps_per_s"])
+        one = measure(steps, 1, warmup, track, buffer_size)
+        single.append(one["steps_per_s"])
+        memory = one["memory"]  # of the last repeat's single run
         if runs > 1:
             say(f"repeat {r + 1}/{repeats}: {runs} runs in parallel ...")
-            parallel.append(measure(steps, runs, warmup, track)["steps_per_s"])
+            parallel.append(measure(steps, runs, warmup, track, buffer_size)["steps_per_s"])
     s_med = statistics.median(single)
     p_med = statistics.median(parallel) if parallel else None
     l_med = statistics.median(learner)
@@ -136,7 +189,8 @@ def run_bench(steps: int, runs: int, repeats: int, warmup: int, track: str,
         "settings": {"steps": steps, "warmup": warmup, "runs": runs, "repeats": repeats,
                      "track": track, "threads_per_run": 1, "batch_size": 32,
                      "actor_hidden": [300, 400], "critic_hidden": [300, 600],
-                     "updates_per_step": 1, "control_hz": 50.0},
+                     "updates_per_step": 1, "control_hz": 50.0,
+                     "buffer_size": memory.get("replay_capacity")},
         "steps_per_s": s_med,
         "parallel_steps_per_s": p_med,
         "parallel_ratio": (p_med / s_med) if p_med and s_med else None,
@@ -145,5 +199,6 @@ def run_bench(steps: int, runs: int, repeats: int, warmup: int, track: str,
         "single_samples": single,
         "parallel_samples": parallel,
         "learner_samples": learner,
+        "memory": memory,
         "wall_s": time.monotonic() - t0,
     }
