@@ -6,6 +6,10 @@ the metres driven before first leaving the road (mean over the tracks) and the n
 tracks lapped without leaving the road. The paper's Figure 3 claim ("the agent trained on
 multiple tracks is able to traverse the bigger part of most [unseen] tracks") is about
 this curve, so ``report`` draws it under the return curve.
+
+A run evaluates at the end of the episode that crosses each multiple of its
+``eval_every``, so seeds evaluate a few hundred steps apart; the mean over seeds is taken
+per multiple (``mark``), the dots stay at the steps where each seed drove.
 """
 
 from __future__ import annotations
@@ -22,12 +26,14 @@ LAPPED = "held-out tracks lapped"
 def heldout_curve_data(engine: Engine, runs: pd.DataFrame) -> pd.DataFrame:
     """Per run and evaluation step, the two measures. ``runs``: ``run_id``, ``variant``,
     ``label``, ``seed`` (one row per run, e.g. from a ``FigureData.raw``)."""
-    cols = ["run_id", "variant", "label", "seed", "step", "metric", "value"]
+    cols = ["run_id", "variant", "label", "seed", "step", "mark", "metric", "value"]
     meta = runs[["run_id", "variant", "label", "seed"]].drop_duplicates("run_id")
     if meta.empty:
         return pd.DataFrame(columns=cols)
     ids = [int(i) for i in meta["run_id"]]
-    held = {r.id: set(r.config.eval_tracks) for r in list_runs(engine) if r.id in ids}
+    infos = [r for r in list_runs(engine) if r.id in ids]
+    held = {r.id: set(r.config.eval_tracks) for r in infos}
+    every = {r.id: r.config.eval_every for r in infos}
     ev = evaluations_frame(engine, ids)
     ev = ev[ev["step"].notna()]
     ev = ev[[t in held.get(int(r), set()) for r, t in zip(ev["run_id"], ev["track"],
@@ -41,17 +47,27 @@ def heldout_curve_data(engine: Engine, runs: pd.DataFrame) -> pd.DataFrame:
                     var_name="metric", value_name="value")
     long["metric"] = long["metric"].map({"distance": DISTANCE, "lapped": LAPPED})
     long["step"] = long["step"].astype(int)
+    long["mark"] = [evaluation_mark(step, every.get(int(r)))
+                    for r, step in zip(long["run_id"], long["step"], strict=True)]
     return long.merge(meta, on="run_id")[cols].sort_values(["metric", "run_id", "step"])
 
 
+def evaluation_mark(step: int, eval_every: int | None) -> int:
+    """The multiple of ``eval_every`` whose crossing triggered the evaluation at ``step``
+    (the final evaluation, at the run's last step, is its own mark when off the grid)."""
+    if not eval_every:
+        return int(step)
+    return int(step) // int(eval_every) * int(eval_every)
+
+
 def heldout_summary(data: pd.DataFrame) -> pd.DataFrame:
-    """Mean, min and max over seeds per variant, metric and step."""
+    """Mean, min and max over seeds per variant, metric and evaluation mark (as ``step``)."""
     if data.empty:
         return pd.DataFrame(columns=["variant", "label", "metric", "step", "mean", "lo", "hi",
                                      "n_seeds"])
-    return data.groupby(["variant", "label", "metric", "step"], as_index=False).agg(
+    return data.groupby(["variant", "label", "metric", "mark"], as_index=False).agg(
         mean=("value", "mean"), lo=("value", "min"), hi=("value", "max"),
-        n_seeds=("value", "size"))
+        n_seeds=("value", "size")).rename(columns={"mark": "step"})
 
 
 def draw_heldout(data: pd.DataFrame, label_order: list[str]):  # type: ignore[no-untyped-def]
