@@ -115,6 +115,7 @@ bench: setup
 	$(BIN)/torcs-lab bench env
 	$(BIN)/torcs-lab bench update
 	$(BIN)/torcs-lab bench train
+	$(BIN)/torcs-lab bench inputs
 
 docs: venv
 	$(BIN)/python -m torcs_lab.cli.docs > docs/cli.md

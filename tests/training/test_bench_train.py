@@ -33,3 +33,17 @@ def test_bench_train_json(torcs_robot: None) -> None:
     assert steps == sorted(steps) and steps[0] == 0 and steps[-1] >= 500
     assert all(mb > 0 for _step, mb in mem["rss_mb_by_step"])
     assert mem["peak_rss_mb"] >= max(mb for _step, mb in mem["rss_mb_by_step"])
+
+
+def test_bench_inputs_json(torcs_robot: None) -> None:
+    res = CliRunner().invoke(app, ["bench", "inputs", "--steps", "100", "--warmup", "40",
+                                   "--repeats", "1", "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output.strip().splitlines()[-1])
+    rows = {r["mask"]: r for r in out["masks"]}
+    assert [(m, rows[m]["inputs"]) for m in ("all", "even", "odd")] == \
+        [("all", 29), ("even", 16), ("odd", 15)]
+    assert rows["all"]["ratio_vs_base"] == 1.0 and rows["all"]["learner_ratio_vs_base"] == 1.0
+    for r in rows.values():
+        assert r["steps_per_s"] > 0 and r["learner_steps_per_s"] > 0
+        assert r["ratio_vs_base"] == pytest.approx(r["steps_per_s"] / rows["all"]["steps_per_s"])

@@ -214,6 +214,43 @@ def bench_train(
                    f"end; RSS MiB by step {by_step}")
 
 
+@bench_app.command("inputs")
+def bench_inputs(
+    steps: int = typer.Option(DEFAULT_STEPS, "--steps", min=100,
+                              help="Steps per run measured after the warm-up."),
+    repeats: int = typer.Option(3, "--repeats", min=1, help="Repeats; medians are reported."),
+    warmup: int = typer.Option(DEFAULT_WARMUP, "--warmup", min=32,
+                               help="Warm-up steps (no updates) before the measured steps."),
+    track: str = typer.Option(DEFAULT_TRACK, "--track", metavar="TRACK", help="Track driven."),
+    as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
+) -> None:
+    """Training steps/s against the observation's size: all (29 inputs), even (16) and odd
+    (15) sensors, the learner alone and one real run each, interleaved per repeat.
+
+    The paper says reducing the state makes training cheaper without measuring it; the
+    ratios to `all` (the baseline, measured in the same call) say by how much.
+    """
+    from torcs_lab.training.bench import run_inputs_bench
+
+    check_track(track)
+    res = run_inputs_bench(steps, repeats, warmup, track,
+                           progress=None if as_json else lambda m: typer.echo(m, err=True))
+    if as_json:
+        typer.echo(json.dumps(res))
+        return
+    s = res["settings"]
+    typer.echo(_machine_line(res["machine"]))
+    typer.echo(f"settings: {s['steps']} measured steps after {s['warmup']} warm-up steps, "
+               f"track {s['track']}, batch 32, 1 thread, {s['repeats']} repeats, "
+               f"baseline {s['baseline']}")
+    for row in res["masks"]:
+        typer.echo(f"{row['mask']:>5} ({row['inputs']:2d} inputs): learner alone "
+                   f"{row['learner_steps_per_s']:7.1f} steps/s "
+                   f"({row['learner_ratio_vs_base']:.3f}x), training "
+                   f"{row['steps_per_s']:7.1f} steps/s ({row['ratio_vs_base']:.3f}x), "
+                   f"{row['ms_per_step']:.2f} ms/step")
+
+
 @bench_app.command("db")
 def bench_db(
     runs: int = typer.Option(None, "--runs", min=1,

@@ -38,7 +38,7 @@ DEFAULT_WARMUP = 200
 
 
 def bench_config(steps: int, warmup: int, track: str, seed: int = 0,
-                 buffer_size: int | None = None) -> Any:
+                 buffer_size: int | None = None, sensors: str = "all") -> Any:
     """The run config of one measurement (paper defaults apart from length and warm-up)."""
     from torcs_lab.common.config import RunConfig
 
@@ -47,7 +47,7 @@ def bench_config(steps: int, warmup: int, track: str, seed: int = 0,
         agent["buffer_size"] = buffer_size
     return RunConfig.model_validate({
         "tracks": [track], "steps": steps + warmup, "seed": seed,
-        "agent": agent, "checkpoint_every": 1_000_000,
+        "agent": agent, "checkpoint_every": 1_000_000, "sensors": {"mask": sensors},
     })
 
 
@@ -61,8 +61,8 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
 
 
-def _one_run(args: tuple[int, int, str, int, Any, int | None]) -> dict[str, Any]:
-    steps, warmup, track, seed, barrier, buffer_size = args
+def _one_run(args: tuple[int, int, str, int, Any, int | None, str]) -> dict[str, Any]:
+    steps, warmup, track, seed, barrier, buffer_size, sensors = args
     import torch
 
     torch.set_num_threads(1)
@@ -78,7 +78,7 @@ def _one_run(args: tuple[int, int, str, int, Any, int | None]) -> dict[str, Any]
             super().progress(step, total, **fields)
             self.rss.append((step, round(_rss_mb(), 1)))
 
-    config = bench_config(steps, warmup, track, seed, buffer_size)
+    config = bench_config(steps, warmup, track, seed, buffer_size, sensors)
     with tempfile.TemporaryDirectory(prefix="bench-train-") as d:
         ctx = _SamplingContext(checkpoint_dir=Path(d))
         ctx.rss = [(0, round(_rss_mb(), 1))]
@@ -95,17 +95,17 @@ def _one_run(args: tuple[int, int, str, int, Any, int | None]) -> dict[str, Any]
                 "replay_filled": min(s.steps, config.agent.buffer_size)}
 
 
-def _learner_only(args: tuple[int, int, str]) -> float:
+def _learner_only(args: tuple[int, int, str, str]) -> float:
     """The baseline: the same agent's act + observe + update on recorded-size vectors,
     no simulator, no trainer (what the loop would reach if env and bookkeeping were free)."""
-    steps, warmup, track = args
+    steps, warmup, track, sensors = args
     import numpy as np
     import torch
 
     torch.set_num_threads(1)
     from torcs_lab.training.parts import make_agent, make_observation_builder
 
-    config = bench_config(steps, warmup, track)
+    config = bench_config(steps, warmup, track, sensors=sensors)
     dim = make_observation_builder(config).dim
     agent = make_agent(config, dim, "cpu")
     rng = np.random.default_rng(0)
@@ -122,21 +122,21 @@ def _learner_only(args: tuple[int, int, str]) -> float:
     return steps / (time.monotonic() - t0)
 
 
-def measure_learner(steps: int, warmup: int, track: str) -> float:
+def measure_learner(steps: int, warmup: int, track: str, sensors: str = "all") -> float:
     ctx = mp.get_context("spawn")
     with ctx.Pool(1) as pool:
-        return pool.map(_learner_only, [(steps, warmup, track)])[0]
+        return pool.map(_learner_only, [(steps, warmup, track, sensors)])[0]
 
 
 def measure(steps: int, runs: int, warmup: int, track: str,
-            buffer_size: int | None = None) -> dict[str, Any]:
+            buffer_size: int | None = None, sensors: str = "all") -> dict[str, Any]:
     """One repeat: ``runs`` processes at once; the summed rate over the common wall time."""
     ctx = mp.get_context("spawn")  # a clean interpreter: no inherited torch threads
     with ctx.Manager() as manager:
         barrier = manager.Barrier(runs) if runs > 1 else None
         with ctx.Pool(runs, maxtasksperchild=1) as pool:  # one run per process: its own peak
-            out = pool.map(_one_run, [(steps, warmup, track, i, barrier, buffer_size)
-                                      for i in range(runs)])
+            out = pool.map(_one_run, [(steps, warmup, track, i, barrier, buffer_size,
+                                       sensors) for i in range(runs)])
     # time.monotonic is CLOCK_MONOTONIC: one clock for all processes of the machine
     wall = max(o["end"] for o in out) - min(o["start"] for o in out)
     total = sum(o["steps"] for o in out)
@@ -202,3 +202,42 @@ def run_bench(steps: int, runs: int, repeats: int, warmup: int, track: str,
         "memory": memory,
         "wall_s": time.monotonic() - t0,
     }
+
+
+def run_inputs_bench(steps: int, repeats: int, warmup: int, track: str,
+                     masks: tuple[str, ...] = ("all", "even", "odd"),
+                     progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """The cost of a training step against the observation's size (the paper's Figures 5-6
+    masks: 29, 16, 15 inputs): per repeat and mask, in turn, the learner alone and one
+    real run; medians per mask and their ratio to the first mask (the baseline)."""
+    from torcs_lab.training.parts import make_observation_builder
+
+    say = progress or (lambda _msg: None)
+    t0 = time.monotonic()
+    info = machine_info()
+    learner: dict[str, list[float]] = {m: [] for m in masks}
+    train: dict[str, list[float]] = {m: [] for m in masks}
+    for r in range(repeats):
+        for m in masks:  # interleaved, so a change in the machine's load hits every mask
+            say(f"repeat {r + 1}/{repeats}: {m} sensors, learner alone ...")
+            learner[m].append(measure_learner(steps, warmup, track, m))
+            say(f"repeat {r + 1}/{repeats}: {m} sensors, 1 run ...")
+            train[m].append(measure(steps, 1, warmup, track, sensors=m)["steps_per_s"])
+    base = masks[0]
+    rows = []
+    for m in masks:
+        lm, tm = statistics.median(learner[m]), statistics.median(train[m])
+        rows.append({
+            "mask": m, "inputs": make_observation_builder(
+                bench_config(steps, warmup, track, sensors=m)).dim,
+            "learner_steps_per_s": lm, "steps_per_s": tm,
+            "ms_per_step": 1000.0 / tm if tm else None,
+            "learner_ratio_vs_base": lm / statistics.median(learner[base]),
+            "ratio_vs_base": tm / statistics.median(train[base]),
+            "learner_samples": learner[m], "samples": train[m],
+        })
+    return {"bench": "inputs", "machine": info,
+            "settings": {"steps": steps, "warmup": warmup, "repeats": repeats, "track": track,
+                         "masks": list(masks), "baseline": base, "threads_per_run": 1,
+                         "batch_size": 32},
+            "masks": rows, "wall_s": time.monotonic() - t0}
