@@ -89,7 +89,8 @@ test-cluster: setup
 
 # The demo ends with a picture: an agent's lap of a held-out track (g-track-2) against
 # berniw, as a track map + telemetry figure and an MP4. DEMO_AGENT is a committed, trained
-# agent file; until there is one, the quickstart run's best checkpoint drives.
+# agent file (results/agents/README.md says which run it is); without it, the quickstart
+# run's best checkpoint drives (a 3,000-step agent that does not get far).
 DEMO_AGENT ?= results/agents/demo.pt
 DEMO_LAP := results/figures/demo-lap
 
