@@ -156,16 +156,23 @@ def bench_learn(
         raise typer.Exit(1)
 
 
+# the options of the benchmarks that train on real TORCS (bench train, bench inputs)
+RUN_STEPS_OPTION = typer.Option(DEFAULT_STEPS, "--steps", min=100,
+                                help="Steps per run measured after the warm-up.")
+REPEATS_OPTION = typer.Option(3, "--repeats", min=1, help="Repeats; medians are reported.")
+WARMUP_OPTION = typer.Option(DEFAULT_WARMUP, "--warmup", min=32,
+                             help="Warm-up steps (no updates) before the measured steps.")
+TRACK_OPTION = typer.Option(DEFAULT_TRACK, "--track", metavar="TRACK", help="Track driven.")
+
+
 @bench_app.command("train")
 def bench_train(
-    steps: int = typer.Option(DEFAULT_STEPS, "--steps", min=100,
-                              help="Steps per run measured after the warm-up."),
+    steps: int = RUN_STEPS_OPTION,
     runs: int = typer.Option(2, "--runs", min=1,
                              help="Runs in parallel for the parallel number (one core each)."),
-    repeats: int = typer.Option(3, "--repeats", min=1, help="Repeats; medians are reported."),
-    warmup: int = typer.Option(DEFAULT_WARMUP, "--warmup", min=32,
-                               help="Warm-up steps (no updates) before the measured steps."),
-    track: str = typer.Option(DEFAULT_TRACK, "--track", metavar="TRACK", help="Track driven."),
+    repeats: int = REPEATS_OPTION,
+    warmup: int = WARMUP_OPTION,
+    track: str = TRACK_OPTION,
     buffer_size: int = typer.Option(None, "--buffer-size", min=32, metavar="N",
                                     help="Replay capacity (default: the agent's, 100,000); "
                                     "below --steps + --warmup the buffer fills and the "
@@ -216,12 +223,10 @@ def bench_train(
 
 @bench_app.command("inputs")
 def bench_inputs(
-    steps: int = typer.Option(DEFAULT_STEPS, "--steps", min=100,
-                              help="Steps per run measured after the warm-up."),
-    repeats: int = typer.Option(3, "--repeats", min=1, help="Repeats; medians are reported."),
-    warmup: int = typer.Option(DEFAULT_WARMUP, "--warmup", min=32,
-                               help="Warm-up steps (no updates) before the measured steps."),
-    track: str = typer.Option(DEFAULT_TRACK, "--track", metavar="TRACK", help="Track driven."),
+    steps: int = RUN_STEPS_OPTION,
+    repeats: int = REPEATS_OPTION,
+    warmup: int = WARMUP_OPTION,
+    track: str = TRACK_OPTION,
     as_json: bool = typer.Option(False, "--json", help=JSON_HELP),
 ) -> None:
     """Training steps/s against the observation's size: all (29 inputs), even (16) and odd
