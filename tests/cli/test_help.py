@@ -17,8 +17,8 @@ COMMANDS = [" ".join(path[1:]) for path, _cmd in walk(root_command())][1:]
 
 def test_every_command_is_listed() -> None:
     assert sorted(COMMANDS) == sorted([
-        "baseline", "bench", "bench cluster", "bench db", "bench env", "bench inputs", "bench learn",
-        "bench train", "bench update",
+        "baseline", "bench", "bench cluster", "bench db", "bench env", "bench inputs",
+        "bench learn", "bench train", "bench update",
         "cancel", "claims", "compare", "db", "db upgrade", "doctor", "drive", "evaluate", "export",
         "export-agent", "lap", "queue",
         "report", "run", "runs", "show", "torcs", "torcs serve", "tracks", "tune", "worker",
