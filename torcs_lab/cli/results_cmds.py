@@ -400,9 +400,42 @@ def claims_cmd(
     print(claims_markdown(results))
 
 
+def scorecard_cmd(
+    experiment_names: list[str] = typer.Argument(
+        ..., metavar="EXPERIMENT...", help="Experiments whose variants make the rows."),
+    as_json: bool = typer.Option(False, "--json", help="The rows as JSON instead of Markdown."),
+    experiments: Path = experiments_option(),
+    db: str = db_option(),
+) -> None:
+    """How well each variant's agents drive, over its seeds: seeds whose final agent laps
+    at least 60 % of its training tracks, training and held-out tracks lapped, the median
+    lap time over the best built-in robot's, and the steps to the first held-out lap.
+
+    Read off the runs' periodic evaluations (`eval_every`) and the database's baselines
+    (`torcs-lab baseline`); the definitions are in `torcs_lab/plots/scorecard.py`. The
+    table of an ablation: `torcs-lab scorecard beyond`.
+    """
+    from torcs_lab.plots.scorecard import scorecard, scorecard_json, scorecard_markdown
+
+    labels: dict[tuple[str, str], str] = {}
+    if experiments.exists():
+        outlines = load_experiments_file(experiments, check_tracks=False).outlines()
+        labels = {(name, v): label for name in experiment_names if name in outlines
+                  for v, label in outlines[name].labels.items()}
+    engine = open_db(db, write=False)
+    rows = scorecard(engine, experiment_names, labels)
+    if not rows:
+        raise fail(f"no finished run of {', '.join(experiment_names)} in {db}")
+    if as_json:
+        print(json.dumps(scorecard_json(rows), indent=1))
+        return
+    print(scorecard_markdown(rows))
+
+
 def register(app: typer.Typer) -> None:
     app.command("runs")(runs_cmd)
     app.command("claims")(claims_cmd)
+    app.command("scorecard")(scorecard_cmd)
     app.command("show")(show_cmd)
     app.command("compare")(compare_cmd)
     app.command("report")(report_cmd)

@@ -1,0 +1,49 @@
+"""`torcs-lab scorecard` on a real (committed) results database, through the CLI."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from torcs_lab.cli import app
+
+PAPER = Path(__file__).parents[2] / "results" / "paper" / "torcs-lab.db"
+
+
+@pytest.fixture
+def paper_db(tmp_path: Path) -> str:
+    shutil.copy(PAPER, tmp_path / "paper.db")
+    return f"sqlite:///{tmp_path / 'paper.db'}"
+
+
+def test_scorecard_rows_of_figure_3(paper_db: str) -> None:
+    res = CliRunner().invoke(app, ["scorecard", "single-vs-multi-track", "--json",
+                                   "--db", paper_db])
+    assert res.exit_code == 0, res.output
+    rows = {r["variant"]: r for r in json.loads(res.output)}
+    five, one = rows["five-tracks"], rows["one-track"]
+    assert (five["seeds"], one["seeds"]) == (3, 3)
+    assert five["label"] == "5 tracks"  # from experiments.toml
+    # run6 (seed 2) lapped 4 of 5 training and all 4 held-out tracks; no other seed lapped
+    assert five["drivers"] == 1 and one["drivers"] == 0
+    by_seed = {r["seed"]: r for r in five["runs"]}
+    assert (by_seed[2]["train_laps"], by_seed[2]["heldout_laps"]) == (4, 4)
+    assert len(by_seed[2]["lap_ratios"]) == 8 and all(r > 1 for r in by_seed[2]["lap_ratios"])
+    # g-track-2's lap (109.75 s) against berniw's best (53.42 s) is among the ratios
+    assert any(abs(r - 109.752 / 53.422) < 1e-3 for r in by_seed[2]["lap_ratios"])
+    assert one["lap_ratio"] is None and one["steps_to_heldout_lap"] is None
+    assert 1.5 < five["lap_ratio"] < 2.5
+
+    md = CliRunner().invoke(app, ["scorecard", "single-vs-multi-track", "--db", paper_db])
+    assert md.exit_code == 0 and md.output.count("\n") == 4
+    assert "| 5 tracks | 3 | 1 of 3 | 0/5, 0/5, 4/5 |" in md.output
+
+
+def test_scorecard_of_an_experiment_without_runs_says_so(paper_db: str) -> None:
+    res = CliRunner().invoke(app, ["scorecard", "no-such-experiment", "--db", paper_db])
+    assert res.exit_code != 0
+    assert "no finished run of no-such-experiment" in res.output

@@ -1,0 +1,157 @@
+"""How well each variant's agents drive: one row per experiment variant, over its seeds.
+
+The table of an ablation (issue #12): for each variant, from each finished run's periodic
+evaluations (the deterministic policy, one lap per track, ``eval_every``):
+
+- ``drivers``: seeds whose final agent *drives*: it laps at least ``DRIVES_SHARE`` of the
+  run's training tracks without leaving the road (3 of 5 for the five-track experiments);
+- ``train_laps`` / ``heldout_laps``: tracks the final agent lapped, per seed;
+- ``lap_ratio``: the median, over every lap of the final agents of the variant, of the lap
+  time over the best built-in robot's lap on that track in the same car (the ``baselines``
+  of the same database; a lap on a track without a baseline does not count);
+- ``steps_to_heldout_lap``: per seed, the training step of the first evaluation in which
+  a held-out track was lapped (``None``: never), and its median over the seeds that did.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from sqlalchemy import Engine
+
+from torcs_lab.db import evaluations_frame, list_runs
+from torcs_lab.db.results import best_baseline_lap
+
+DRIVES_SHARE = 0.6  # 3 of 5 training tracks: the recipe's goal in issue #12
+
+
+@dataclass
+class SeedScore:
+    """One finished run's outcome."""
+
+    run: str
+    seed: int
+    steps: int
+    train_laps: int
+    train_tracks: int
+    heldout_laps: int
+    heldout_tracks: int
+    lap_ratios: list[float]
+    first_heldout_lap_step: int | None
+
+    @property
+    def drives(self) -> bool:
+        return self.train_tracks > 0 and \
+            self.train_laps >= math.ceil(DRIVES_SHARE * self.train_tracks)
+
+
+@dataclass
+class VariantScore:
+    """A variant's row: its seeds and what they add up to."""
+
+    experiment: str
+    variant: str
+    label: str
+    seeds: list[SeedScore] = field(default_factory=list)
+
+    @property
+    def drivers(self) -> int:
+        return sum(s.drives for s in self.seeds)
+
+    @property
+    def lap_ratio(self) -> float | None:
+        ratios = [r for s in self.seeds for r in s.lap_ratios]
+        return statistics.median(ratios) if ratios else None
+
+    @property
+    def steps_to_heldout_lap(self) -> float | None:
+        steps = [s.first_heldout_lap_step for s in self.seeds
+                 if s.first_heldout_lap_step is not None]
+        return statistics.median(steps) if steps else None
+
+
+def scorecard(engine: Engine, experiments: Sequence[str],
+              labels: dict[tuple[str, str], str] | None = None) -> list[VariantScore]:
+    """The rows of ``experiments``' variants (in the order runs were created), from their
+    finished runs; ``labels`` names variants (default: the variant's name)."""
+    runs = [r for r in list_runs(engine, status="done") if r.experiment in experiments]
+    ev = evaluations_frame(engine, [r.id for r in runs])
+    ev = ev[ev["step"].notna()]
+    best: dict[tuple[str, str], float | None] = {}
+    rows: dict[tuple[str, str], VariantScore] = {}
+    for r in sorted(runs, key=lambda r: (list(experiments).index(r.experiment), r.id)):
+        key = (r.experiment, r.variant)
+        row = rows.setdefault(key, VariantScore(r.experiment, r.variant,
+                                                (labels or {}).get(key, r.variant)))
+        cfg = r.config
+        held, train = set(cfg.eval_tracks), set(cfg.tracks)
+        v = ev[ev.run_id == r.id]
+        last = v[v["step"] == v["step"].max()] if len(v) else v
+        ratios = []
+        for track, times in zip(last["track"], last["lap_times_s"], strict=True):
+            if not times:
+                continue
+            if (track, cfg.car) not in best:
+                found = best_baseline_lap(engine, track, cfg.car)
+                best[(track, cfg.car)] = found[1] if found else None
+            ref = best[(track, cfg.car)]
+            if ref:
+                ratios.append(float(min(times)) / ref)
+        lapped_held = v[v.track.isin(held) & (v["laps"] >= 1)]
+        row.seeds.append(SeedScore(
+            run=r.name, seed=r.seed, steps=r.steps_done,
+            train_laps=int(((last.track.isin(train)) & (last["laps"] >= 1)).sum()),
+            train_tracks=len(train),
+            heldout_laps=int(((last.track.isin(held)) & (last["laps"] >= 1)).sum()),
+            heldout_tracks=len(held), lap_ratios=ratios,
+            first_heldout_lap_step=int(lapped_held["step"].min()) if len(lapped_held)
+            else None))
+    return list(rows.values())
+
+
+def _ratio_cell(row: VariantScore) -> str:
+    laps = sum(len(x.lap_ratios) for x in row.seeds)
+    return f"{row.lap_ratio:.2f}x ({laps} lap{'s' if laps != 1 else ''})"
+
+
+def _per_seed(values: Sequence[object]) -> str:
+    return ", ".join(str(v) for v in values)
+
+
+def scorecard_markdown(rows: Sequence[VariantScore]) -> str:
+    """The table for results/README.md: one row per variant, per-seed values listed."""
+    lines = ["| variant | seeds | seeds that drive (>= 60 % of training tracks lapped) "
+             "| training tracks lapped, per seed | held-out tracks lapped, per seed "
+             "| median lap time / best built-in | steps to the first held-out lap, per seed "
+             "(median) |", "|---|---|---|---|---|---|---|"]
+    for row in rows:
+        s = row.seeds
+        ratio = "-" if row.lap_ratio is None else \
+            _ratio_cell(row)
+        firsts = [("never" if x.first_heldout_lap_step is None
+                   else f"{x.first_heldout_lap_step:,}") for x in s]
+        med = row.steps_to_heldout_lap
+        lines.append(
+            f"| {row.label} | {len(s)} | {row.drivers} of {len(s)} "
+            f"| {_per_seed(f'{x.train_laps}/{x.train_tracks}' for x in s)} "
+            f"| {_per_seed(f'{x.heldout_laps}/{x.heldout_tracks}' for x in s)} "
+            f"| {ratio} | {_per_seed(firsts)}"
+            f"{'' if med is None else f' ({med:,.0f})'} |")
+    return "\n".join(lines)
+
+
+def scorecard_json(rows: Sequence[VariantScore]) -> list[dict[str, object]]:
+    """The rows as plain data (``--json``)."""
+    return [{"experiment": r.experiment, "variant": r.variant, "label": r.label,
+             "seeds": len(r.seeds), "drivers": r.drivers, "lap_ratio": r.lap_ratio,
+             "steps_to_heldout_lap": r.steps_to_heldout_lap,
+             "runs": [{"run": s.run, "seed": s.seed, "steps": s.steps, "drives": s.drives,
+                       "train_laps": s.train_laps, "train_tracks": s.train_tracks,
+                       "heldout_laps": s.heldout_laps, "heldout_tracks": s.heldout_tracks,
+                       "lap_ratios": s.lap_ratios,
+                       "first_heldout_lap_step": s.first_heldout_lap_step}
+                      for s in r.seeds]}
+            for r in rows]
