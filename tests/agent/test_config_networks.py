@@ -3,6 +3,8 @@ Figure 2."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pydantic
 import pytest
@@ -10,6 +12,7 @@ import torch
 
 from torcs_lab.agent.networks import Actor, Critic
 from torcs_lab.common.config import AgentConfig, NoiseConfig, RunConfig
+from torcs_lab.experiments.loader import ConfigError, load_experiments
 
 
 def test_defaults_are_the_papers() -> None:
@@ -33,11 +36,66 @@ def test_round_trip_through_json() -> None:
     ({"norm": "group"}, "norm"), ({"activation": "gelu"}, "activation"),
     ({"critic_hidden": [300]}, "critic_hidden"), ({"tau": 0.0}, "tau"),
     ({"actor_hidden": []}, "actor_hidden"), ({"batch_size": 0}, "batch_size"),
+    ({"policy_delay": 0}, "policy_delay"), ({"target_noise": -1}, "target_noise"),
+    ({"target_noise_clip": -0.1}, "target_noise_clip"), ({"twin_critics": "both"}, "twin_critics"),
 ])
 def test_bad_values_name_the_key(kw: dict, field: str) -> None:
     with pytest.raises(pydantic.ValidationError) as e:
         AgentConfig(**kw)
     assert [err["loc"][0] for err in e.value.errors()] == [field]
+
+
+# The hashes of these configs as computed before TD3's options were added to AgentConfig:
+# runs already in a database must keep their identity.
+HASHES_BEFORE_TD3 = [
+    ({}, "e403640b9c278b81"),
+    ({"seed": 3, "agent": {"gamma": 0.95, "actor_hidden": [64, 64], "critic_hidden": [64, 64],
+                           "norm": "batch", "noise": {"kind": "gaussian", "sigma": 0.2}}},
+     "b9909ea04e97f6ec"),
+    ({"tracks": ["g-track-2"], "eval_every": 1000, "reward": {"progress": 1.0},
+      "agent": {"tau": 0.005, "batch_size": 64, "weight_decay": 0.01}}, "78259f4a7ba998b0"),
+]
+
+
+@pytest.mark.parametrize("data,digest", HASHES_BEFORE_TD3)
+def test_td3_options_at_their_defaults_keep_the_config_hash(data: dict, digest: str) -> None:
+    c = RunConfig.model_validate(data)
+    assert c.config_hash() == digest
+    assert "twin_critics" not in c.to_json() and "target_noise" not in c.to_json()
+    # spelled out at their defaults, they are still the same run
+    agent = {**data.get("agent", {}), "twin_critics": False, "policy_delay": 1,
+             "target_noise": 0.0, "target_noise_clip": 0.5}
+    assert RunConfig.model_validate({**data, "agent": agent}).config_hash() == digest
+    # any of them on is another run
+    for kw in ({"twin_critics": True}, {"policy_delay": 2}, {"target_noise": 0.2},
+               {"target_noise_clip": 0.3}):
+        other = RunConfig.model_validate({**data, "agent": {**data.get("agent", {}), **kw}})
+        assert other.config_hash() != digest, kw
+
+
+def test_td3_options_from_an_experiments_file(tmp_path: Path) -> None:
+    p = tmp_path / "exp.toml"
+    p.write_text("""
+[experiments.td3]
+steps = 1000
+agent = { twin_critics = true, policy_delay = 2, target_noise = 0.2 }
+""")
+    (run,) = load_experiments(p, check_tracks=False).get("td3").runs()
+    a = run.config.agent
+    assert (a.twin_critics, a.policy_delay, a.target_noise, a.target_noise_clip) == \
+        (True, 2, 0.2, 0.5)
+    assert a.td3 and not AgentConfig().td3
+    p.write_text("""
+[experiments.td3]
+steps = 1000
+agent = { twin_critics = true, policy_delay = 0, target_noise = -1 }
+""")
+    with pytest.raises(ConfigError) as e:
+        load_experiments(p, check_tracks=False)
+    probs = {pr.key: str(pr) for pr in e.value.problems}
+    assert set(probs) == {"agent.policy_delay", "agent.target_noise"}
+    assert "greater than or equal to 1 (got 0)" in probs["agent.policy_delay"]
+    assert "greater than or equal to 0 (got -1)" in probs["agent.target_noise"]
 
 
 def test_noise_errors_and_broadcast() -> None:

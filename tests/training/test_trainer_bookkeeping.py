@@ -62,8 +62,14 @@ def test_episodes_follow_the_schedules_and_checkpoints_are_written(tmp_path: Pat
     assert ctx.last_progress["episode"] == len(eps)
 
 
-def test_stop_then_resume_continues_identically(tmp_path: Path) -> None:
-    cfg = _config()
+TD3_AGENT = {"warmup_steps": 50, "buffer_size": 2000, "actor_hidden": [32, 32],
+             "critic_hidden": [32, 32], "twin_critics": True, "policy_delay": 2,
+             "target_noise": 0.2}
+
+
+@pytest.mark.parametrize("agent", ["ddpg", "td3"])
+def test_stop_then_resume_continues_identically(tmp_path: Path, agent: str) -> None:
+    cfg = _config() if agent == "ddpg" else _config(agent=TD3_AGENT)
     whole = LocalRunContext(checkpoint_dir=tmp_path / "whole")
     _trainer().train(cfg, whole)
 

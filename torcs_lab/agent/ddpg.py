@@ -10,6 +10,14 @@ One ``update()`` is, on a uniform replay minibatch:
 A time-limit truncation still bootstraps (only ``terminated`` zeroes the next value). The
 critic's parameters have ``requires_grad`` off during the actor step, so autograd only
 propagates dQ/da through the critic and builds no critic weight gradients there.
+
+TD3's options (``AgentConfig.twin_critics``, ``policy_delay``, ``target_noise``; Fujimoto
+et al. 2018), each off by default, change this on the autograd update only:
+
+    a'     = clip(mu'(s') + clip(N(0, target_noise), +-target_noise_clip), low, high)
+    y      = r + gamma * (1 - terminated) * min(Q1'(s', a'), Q2'(s', a'))
+    L_Qi   = mean((Qi(s, a) - y)^2)  for both critics                 -> Adam step on each
+    every policy_delay-th update: the actor step on -mean(Q1(s, mu(s))), then all targets
 """
 
 from __future__ import annotations
@@ -75,8 +83,9 @@ class DDPGAgent:
     default; hand-derived gradients over flat parameter buffers, see ``fast_update``; used for
     norm = layer / none: one native call per update where ``make native`` built the C++
     extension, else the Python version), ``native`` or ``python`` (that version of ``fused``,
-    no fallback), or ``autograd`` (plain torch.autograd; always used for norm = batch). All
-    compute the same update; ``update_backend`` says which one runs.
+    no fallback), or ``autograd`` (plain torch.autograd; always used for norm = batch and for
+    TD3's options, see ``AgentConfig``). All compute the same update; ``update_backend``
+    says which one runs.
     """
 
     def __init__(self, obs_dim: int, action_low: np.ndarray, action_high: np.ndarray,
@@ -105,8 +114,9 @@ class DDPGAgent:
             raise ValueError(f"update_impl = {update_impl!r}; allowed: {', '.join(UPDATE_IMPLS)}")
         # "native" / "python" pick the fused update's backend; both are "fused" in checkpoints
         backend = update_impl if update_impl in ("native", "python") else "auto"
+        # TD3's options exist in the autograd update only: they override any requested one
         self.update_impl = "autograd" if cfg.norm == "batch" or update_impl == "autograd" \
-            else "fused"
+            or cfg.td3 else "fused"
 
         self._np_rng = np.random.default_rng(self.seed)
         self._gen = torch.Generator().manual_seed(self.seed)
@@ -117,11 +127,24 @@ class DDPGAgent:
                                cfg.norm, cfg.final_init)
             self.critic = Critic(self.obs_dim, self.action_dim, cfg.critic_hidden,
                                  cfg.activation, cfg.final_init)
+            # TD3's second critic, drawn after the first: the actor and critic 1 start as
+            # in a DDPG agent of the same seed, and the twins start apart (their errors
+            # must differ for the minimum of the two to help)
+            self.critic2: Critic | None = None
+            if cfg.twin_critics:
+                self.critic2 = Critic(self.obs_dim, self.action_dim, cfg.critic_hidden,
+                                      cfg.activation, cfg.final_init)
         self.actor_target = copy.deepcopy(self.actor)
         self.critic_target = copy.deepcopy(self.critic)
-        for net in (self.actor, self.critic, self.actor_target, self.critic_target):
+        self.critic2_target = copy.deepcopy(self.critic2)  # None without twin critics
+        online: list[nn.Module] = [self.actor, self.critic]
+        targets: list[nn.Module] = [self.actor_target, self.critic_target]
+        if self.critic2 is not None and self.critic2_target is not None:
+            online.append(self.critic2)
+            targets.append(self.critic2_target)
+        for net in online + targets:
             net.to(self.device)
-        for net in (self.actor_target, self.critic_target):
+        for net in targets:
             net.requires_grad_(False)
         # BatchNorm: acting uses running statistics (single samples), updates batch ones.
         self._batchnorm = cfg.norm == "batch"
@@ -130,6 +153,7 @@ class DDPGAgent:
         self._fused: FusedDDPGUpdate | None = None
         self.actor_opt: torch.optim.Adam | FlatAdam
         self.critic_opt: torch.optim.Adam | FlatAdam
+        self.critic2_opt: torch.optim.Adam | None = None
         if self.update_impl == "fused":
             self._fused = FusedDDPGUpdate(
                 self.actor, self.critic, self.actor_target, self.critic_target,
@@ -141,10 +165,24 @@ class DDPGAgent:
                                    self.device)
             self.critic_opt = _adam(list(self.critic.parameters()), cfg.critic_lr,
                                     cfg.weight_decay, self.device)
-        self._online = list(self.actor.parameters()) + list(self.critic.parameters())
-        self._target = list(self.actor_target.parameters()) + \
-            list(self.critic_target.parameters())
+            if self.critic2 is not None:  # the same settings as critic 1, its own moments
+                self.critic2_opt = _adam(list(self.critic2.parameters()), cfg.critic_lr,
+                                         cfg.weight_decay, self.device)
+        # the soft target update lerps these pairwise (one foreach call for all networks)
+        self._online = [p for net in online for p in net.parameters()]
+        self._target = [p for net in targets for p in net.parameters()]
         self._critic_params = list(self.critic.parameters())
+
+        # Target policy smoothing draws from its own stream, so that turning it on leaves the
+        # replay minibatches and the exploration noise of a seed as they were; it lives on
+        # the agent's device, where the noise is added.
+        self._target_noise_gen: torch.Generator | None = None
+        if cfg.target_noise > 0:
+            seq = np.random.SeedSequence([self.seed % 2**64, 0x7D3])
+            self._target_noise_gen = torch.Generator(device=self.device).manual_seed(
+                int(seq.generate_state(1, np.uint64)[0]))
+        self._action_low_t = torch.from_numpy(self.action_low).to(self.device)
+        self._action_high_t = torch.from_numpy(self.action_high).to(self.device)
 
         n = cfg.noise
         self.noise: OUNoise | GaussianNoise | None = None
@@ -181,8 +219,11 @@ class DDPGAgent:
     @property
     def update_backend(self) -> str:
         """What runs ``update()``: ``native`` (the C++ extension), ``python`` (the fused update
-        in torch ops) or ``autograd``."""
-        return self._fused.backend if self._fused is not None else "autograd"
+        in torch ops), ``autograd``, or ``autograd (td3 options)`` (whatever was asked for:
+        the fused updates are DDPG only)."""
+        if self._fused is not None:
+            return self._fused.backend
+        return "autograd (td3 options)" if self.config.td3 else "autograd"
 
     # ------------------------------------------------------------------ acting
 
@@ -233,17 +274,21 @@ class DDPGAgent:
         Returns ``{"critic_loss", "actor_loss", "q_mean"}`` (plus ``param_noise_std`` and
         ``param_noise_distance`` when parameter noise adapted), or ``None`` while
         ``total_steps < warmup_steps`` or the buffer holds fewer than ``batch_size`` rows.
+        With ``twin_critics`` also ``critic2_loss``; with ``policy_delay > 1`` the actor and
+        targets move on every ``policy_delay``-th update only, and ``actor_loss`` is there
+        only on those.
         """
         cfg = self.config
         if self.total_steps < cfg.warmup_steps or len(self.buffer) < cfg.batch_size:
             return None
         if self._fused is not None:
             values = self._fused.step_replay(self.buffer, self._gen)
+            out = dict(zip(("critic_loss", "actor_loss", "q_mean"), values.tolist(),
+                           strict=True))
         else:
             b = self.buffer.sample(self._gen)
-            values = self._autograd_step(b.obs, b.action, b.reward, b.next_obs, b.terminated)
+            out = self._autograd_step(b.obs, b.action, b.reward, b.next_obs, b.terminated)
         self.updates += 1
-        out = dict(zip(("critic_loss", "actor_loss", "q_mean"), values.tolist(), strict=True))
         if self.param_noise is not None and self.updates % self.param_noise.adapt_every == 0:
             assert self._scratch is not None
             obs = self.buffer.sample_obs(cfg.batch_size, self._gen)
@@ -253,36 +298,73 @@ class DDPGAgent:
         return out
 
     def _autograd_step(self, obs: torch.Tensor, action: torch.Tensor, reward: torch.Tensor,
-                       next_obs: torch.Tensor, terminated: torch.Tensor) -> torch.Tensor:
-        """The update written with torch.autograd (reference; and for BatchNorm)."""
+                       next_obs: torch.Tensor, terminated: torch.Tensor) -> dict[str, float]:
+        """The update written with torch.autograd: the reference of the fused ones, the one
+        for BatchNorm, and the one with TD3's options. Returns ``update()``'s losses."""
         cfg = self.config
+        # policy_delay: this update (number self.updates + 1) steps the actor and targets too
+        actor_step = (self.updates + 1) % cfg.policy_delay == 0
         if self._batchnorm:
             self.actor.train()
             self.actor_target.train()
-        with torch.no_grad():
-            q_next = self.critic_target(next_obs, self.actor_target(next_obs))
-            y = torch.addcmul(reward, 1.0 - terminated, q_next, value=cfg.gamma)
+        y = self._td_target(reward, next_obs, terminated)
         q = self.critic(obs, action)
         loss_q = torch.mean((q - y) ** 2)
         self.critic_opt.zero_grad(set_to_none=True)
         loss_q.backward()
         self.critic_opt.step()
+        losses = {"critic_loss": loss_q.detach()}
+        if self.critic2 is not None:  # regressed on the same target y
+            assert self.critic2_opt is not None
+            loss_q2 = torch.mean((self.critic2(obs, action) - y) ** 2)
+            self.critic2_opt.zero_grad(set_to_none=True)
+            loss_q2.backward()
+            self.critic2_opt.step()
+            losses["critic2_loss"] = loss_q2.detach()
 
-        for p in self._critic_params:
-            p.requires_grad_(False)
-        loss_mu = -self.critic(obs, self.actor(obs)).mean()
-        self.actor_opt.zero_grad(set_to_none=True)
-        loss_mu.backward()
-        self.actor_opt.step()
-        for p in self._critic_params:
-            p.requires_grad_(True)
+        if actor_step:
+            # the actor ascends critic 1 only (TD3 too: the minimum is for the target)
+            for p in self._critic_params:
+                p.requires_grad_(False)
+            loss_mu = -self.critic(obs, self.actor(obs)).mean()
+            self.actor_opt.zero_grad(set_to_none=True)
+            loss_mu.backward()
+            self.actor_opt.step()
+            for p in self._critic_params:
+                p.requires_grad_(True)
+            losses["actor_loss"] = loss_mu.detach()
 
-        with torch.no_grad():
-            torch._foreach_lerp_(self._target, self._online, cfg.tau)
+            with torch.no_grad():
+                torch._foreach_lerp_(self._target, self._online, cfg.tau)
+            if self._batchnorm:
+                self._sync_bn_stats()
         if self._batchnorm:
-            self._sync_bn_stats()
             self.actor.eval()
-        return torch.stack((loss_q.detach(), loss_mu.detach(), q.detach().mean()))
+        losses["q_mean"] = q.detach().mean()
+        # one device-to-host copy for all of them
+        return dict(zip(losses, torch.stack(list(losses.values())).tolist(), strict=True))
+
+    @torch.no_grad()
+    def _td_target(self, reward: torch.Tensor, next_obs: torch.Tensor,
+                   terminated: torch.Tensor) -> torch.Tensor:
+        """y = r + gamma * (1 - terminated) * Q'(s', a'), a' = mu'(s') (DDPG), with TD3's
+        options: a' smoothed by clipped noise, Q' the smaller of the two target critics.
+        Draws the target noise (advances its generator)."""
+        cfg = self.config
+        next_action = self.actor_target(next_obs)
+        if self._target_noise_gen is not None:
+            # target policy smoothing: bootstrap from a small neighbourhood of mu'(s'), not
+            # from a narrow peak of the critic; the noise is in action units
+            eps = torch.randn(next_action.shape, generator=self._target_noise_gen,
+                              device=self.device) * cfg.target_noise
+            eps = eps.clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
+            next_action = torch.clamp(next_action + eps, self._action_low_t, self._action_high_t)
+        q_next = self.critic_target(next_obs, next_action)
+        if self.critic2_target is not None:
+            # clipped double Q: the smaller estimate, against the overestimation that the
+            # actor's maximisation feeds back into a single critic's own target
+            q_next = torch.min(q_next, self.critic2_target(next_obs, next_action))
+        return torch.addcmul(reward, 1.0 - terminated, q_next, value=cfg.gamma)
 
     @torch.no_grad()
     def _sync_bn_stats(self) -> None:
@@ -315,6 +397,14 @@ class DDPGAgent:
             "critic_target": self.critic_target.state_dict(),
             "actor_opt": self.actor_opt.state_dict(),
             "critic_opt": self.critic_opt.state_dict(),
+            # TD3's (None without them; checkpoints from before they existed lack the keys)
+            "critic2": self.critic2.state_dict() if self.critic2 is not None else None,
+            "critic2_target": self.critic2_target.state_dict()
+            if self.critic2_target is not None else None,
+            "critic2_opt": self.critic2_opt.state_dict() if self.critic2_opt is not None
+            else None,
+            "target_noise_rng": self._target_noise_gen.get_state()
+            if self._target_noise_gen is not None else None,
             "noise": self.noise.state_dict() if self.noise is not None else None,
             "param_noise": self.param_noise.state_dict() if self.param_noise is not None
             else None,
@@ -334,8 +424,9 @@ class DDPGAgent:
 
     def save(self, path: str | os.PathLike[str], include_replay: bool = False,
              meta: dict[str, Any] | None = None) -> None:
-        """Write a checkpoint: networks, targets, optimisers, noise state, RNG states
-        (agent's own, and the global torch/numpy/python ones), step counters, and with
+        """Write a checkpoint: networks, targets, optimisers (with ``twin_critics`` the
+        second critic's too), noise state, RNG states (agent's own, the target-noise one,
+        and the global torch/numpy/python ones), step counters, and with
         ``include_replay`` the replay buffer. ``meta`` (plain JSON-like values) is stored
         with it and comes back as ``agent.meta`` (the trainer records the run's id and
         config hash there). Written atomically: a temporary file, fsync, rename."""
@@ -437,6 +528,13 @@ class DDPGAgent:
         self.critic_target.load_state_dict(st["critic_target"])
         self.actor_opt.load_state_dict(st["actor_opt"])
         self.critic_opt.load_state_dict(st["critic_opt"])
+        if self.critic2 is not None:  # a file without them does not fit: KeyError/TypeError
+            assert self.critic2_target is not None and self.critic2_opt is not None
+            self.critic2.load_state_dict(st["critic2"])
+            self.critic2_target.load_state_dict(st["critic2_target"])
+            self.critic2_opt.load_state_dict(st["critic2_opt"])
+        if self._target_noise_gen is not None:
+            self._target_noise_gen.set_state(st["target_noise_rng"])
         if self.noise is not None and st["noise"] is not None:
             self.noise.load_state_dict(st["noise"])
         if self.param_noise is not None and st["param_noise"] is not None:

@@ -270,6 +270,25 @@ class AgentConfig(_Strict):
     ``none``; the critic follows the paper and has none). ``final_init``: output layers are
     initialised uniform in +-final_init. ``weight_decay``: L2 on the critic (Adam).
     ``warmup_steps``: env steps collected before the first gradient update.
+
+    TD3's three changes to DDPG (Fujimoto et al. 2018, "Addressing Function Approximation
+    Error in Actor-Critic Methods"), beyond the paper and off by default. Any of them on
+    runs the agent on the autograd update (the fused and native ones are DDPG only).
+
+    ``twin_critics``: a second critic (with its own target and optimiser) is trained on the
+    same TD target, and that target takes the smaller of the two target critics' values:
+    one critic's errors are maximised by the actor and bootstrapped into themselves, which
+    biases Q upwards; the minimum of two independently initialised critics counters that.
+    The actor still ascends critic 1 only.
+    ``policy_delay``: the actor and all target networks are updated only every
+    ``policy_delay`` critic updates (TD3: 2), so that the policy follows a critic whose
+    error has had a few steps to shrink, and the targets move more slowly.
+    ``target_noise`` / ``target_noise_clip``: target policy smoothing. The target actor's
+    action in the TD target gets N(0, target_noise) noise, clipped to +-target_noise_clip,
+    then clipped to the action bounds (TD3: 0.2 and 0.5 for actions in +-1), so that the
+    target averages Q over a small neighbourhood of the action instead of trusting a
+    narrow peak of the critic. Both are in the env's action units, per action dim, like
+    the exploration noise (TORCS: steer in +-1, accel and brake in [0, 1]).
     """
 
     gamma: Annotated[float, Field(ge=0, le=1)] = 0.99
@@ -287,6 +306,18 @@ class AgentConfig(_Strict):
     final_init: Annotated[float, Field(gt=0)] = 3e-3
     weight_decay: Annotated[float, Field(ge=0)] = 0.0
     noise: NoiseConfig = NoiseConfig()
+    twin_critics: bool = False
+    policy_delay: Annotated[int, Field(ge=1)] = 1
+    target_noise: Annotated[float, Field(ge=0)] = 0.0
+    target_noise_clip: Annotated[float, Field(ge=0)] = 0.5
+
+    _added_fields = frozenset({"twin_critics", "policy_delay", "target_noise",
+                               "target_noise_clip"})
+
+    @property
+    def td3(self) -> bool:
+        """Whether any of TD3's options is on (they need the autograd update)."""
+        return self.twin_critics or self.policy_delay > 1 or self.target_noise > 0
 
 
 class RunConfig(_Strict):
