@@ -33,6 +33,16 @@ def _machine_line(m: dict[str, Any]) -> str:
             f"torch {m['torch']}, load avg {m['load_avg_1m']}")
 
 
+def _json_or_machine(res: dict[str, Any], as_json: bool) -> dict[str, Any] | None:
+    """``--json``: print the result, return None (the command is done). Otherwise print
+    the machine line every benchmark starts with and return the result's settings."""
+    if as_json:
+        typer.echo(json.dumps(res))
+        return None
+    typer.echo(_machine_line(res["machine"]))
+    return res.get("settings", {})
+
+
 @bench_app.command("env")
 def bench_env(
     control_hz: float = typer.Option(
@@ -63,11 +73,8 @@ def bench_env(
             )
     except TorcsError as e:
         raise fail(str(e), 1) from None
-    if as_json:
-        typer.echo(json.dumps(res))
+    if (s := _json_or_machine(res, as_json)) is None:
         return
-    s = res["settings"]
-    typer.echo(_machine_line(res["machine"]))
     typer.echo(f"settings: {s['control_hz']:g} Hz ({s['action_repeat']} tick(s) per step), "
                f"track {s['track']}, {s['steps']:,} steps x {s['repeats']} repeats, "
                f"{s['envs']} parallel envs")
@@ -99,11 +106,8 @@ def bench_update(
     with err.status("measuring") as status:
         res = run_update_bench(batch, threads, repeats, updates, impl, sb3,
                                progress=lambda m: status.update(f"measuring {m}"))
-    if as_json:
-        typer.echo(json.dumps(res))
+    if (s := _json_or_machine(res, as_json)) is None:
         return
-    s = res["settings"]
-    typer.echo(_machine_line(res["machine"]))
     typer.echo(f"settings: batch {s['batch']}, threads {s['threads']}, median of "
                f"{s['repeats']} x {s['updates_per_repeat']} updates, impl {s['update_impl']}")
     typer.echo(f"ours        {res['updates_per_s']:8.1f} updates/s "
@@ -192,11 +196,8 @@ def bench_train(
     res = run_bench(steps, runs, repeats, warmup, track,
                     progress=None if as_json else lambda m: typer.echo(m, err=True),
                     buffer_size=buffer_size)
-    if as_json:
-        typer.echo(json.dumps(res))
+    if (s := _json_or_machine(res, as_json)) is None:
         return
-    s = res["settings"]
-    typer.echo(_machine_line(res["machine"]))
     typer.echo(f"settings: {s['steps']} measured steps after {s['warmup']} warm-up steps, "
                f"track {s['track']}, batch 32, actor 300-400, critic 300-600, 1 update/step, "
                f"1 thread per run, {s['repeats']} repeats")
@@ -240,11 +241,8 @@ def bench_inputs(
     check_track(track)
     res = run_inputs_bench(steps, repeats, warmup, track,
                            progress=None if as_json else lambda m: typer.echo(m, err=True))
-    if as_json:
-        typer.echo(json.dumps(res))
+    if (s := _json_or_machine(res, as_json)) is None:
         return
-    s = res["settings"]
-    typer.echo(_machine_line(res["machine"]))
     typer.echo(f"settings: {s['steps']} measured steps after {s['warmup']} warm-up steps, "
                f"track {s['track']}, batch 32, 1 thread, {s['repeats']} repeats, "
                f"baseline {s['baseline']}")
@@ -279,10 +277,8 @@ def bench_db(
     with err.status("building the databases and timing the commands"):
         res = run_db_bench(**{k: v for k, v in given.items() if v is not None},
                            repeats=repeats, postgres_url=postgres)
-    if as_json:
-        typer.echo(json.dumps(res))
+    if _json_or_machine(res, as_json) is None:
         return
-    typer.echo(_machine_line(res["machine"]))
     targets = [k for k in ("sqlite_small", "sqlite", "postgresql") if k in res]
     for name in targets:
         t = res[name]
@@ -326,11 +322,8 @@ def bench_cluster(
                                 progress=None if as_json else lambda m: typer.echo(m, err=True))
     except ClusterError as e:
         raise fail(str(e), 1) from None
-    if as_json:
-        typer.echo(json.dumps(res))
+    if (s := _json_or_machine(res, as_json)) is None:
         return
-    s = res["settings"]
-    typer.echo(_machine_line(res["machine"]))
     typer.echo(f"settings: {s['runs']} runs of {s['steps'] + s['warmup']:,} steps "
                f"({s['warmup']} warm-up), {s['at_once']} at a time, track {s['track']}, "
                f"{s['repeats']} round(s)")
