@@ -14,7 +14,9 @@ torcs-lab baseline --driver berniw,inferno --laps 2 --db "$DB" \
   --tracks g-track-1,forza,aalborg,alpine-1,wheel-1,g-track-2,e-track-3,ruudskogen,street-1
 torcs-lab report --experiment beyond --db "$DB" --out-dir results/beyond
 torcs-lab scorecard beyond --db "$DB"
-# each run's final agent as a small file (runs as `torcs-lab runs --db $DB` names them)
+# each run's final agent as a small file; the run names are those of the committed database
+# (trained in the order recipe s0, no-early-end, crash-cost, td3, recipe s1, brake-noise,
+# recipe s2, no-reward-scale): a fresh database numbers them as this script runs them
 for spec in run1:recipe-s0 run5:recipe-s1 run7:recipe-s2 run4:td3-s0 run6:brake-noise-s0 \
             run3:crash-cost-s0 run8:no-reward-scale-s0; do
   torcs-lab export-agent "${spec%%:*}" --checkpoint latest --db "$DB" \
