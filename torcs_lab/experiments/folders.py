@@ -14,7 +14,7 @@ import os
 import shutil
 from pathlib import Path
 
-from sqlalchemy import Engine, delete, select, update
+from sqlalchemy import Connection, Engine, delete, select, update
 from sqlalchemy.orm import Session
 
 from torcs_lab.db.engine import sqlite_path
@@ -65,6 +65,16 @@ def write_owner_file(path: Path, run_id: int, uid: str, engine: Engine) -> None:
     os.replace(tmp, path / OWNER_FILE)
 
 
+def forget_training(conn: Connection, run_id: int) -> None:
+    """What a run trained so far, gone for a start from scratch: its episodes and its
+    periodic evaluations (those of `evaluate`, with no step, are kept)."""
+    with Session(bind=conn) as s:
+        delete_episodes_from(s, run_id, 0)
+        s.execute(delete(Evaluation).where(Evaluation.run_id == run_id,
+                                           Evaluation.step.is_not(None)))
+        s.flush()
+
+
 def prepare_start(engine: Engine, run_id: int, resume: bool, root: Path | None = None) -> Path:
     """Before training: the run's checkpoint folder, made and marked as the run's. When not
     resuming (a restart from scratch) drop what an earlier attempt left: its episodes,
@@ -87,11 +97,7 @@ def prepare_start(engine: Engine, run_id: int, resume: bool, root: Path | None =
             cdir = str(own)  # its checkpoints are on another machine: none here
         conn.execute(update(Run).where(Run.id == run_id).values(checkpoint_dir=cdir))
         if not resume:
-            with Session(bind=conn) as s:
-                delete_episodes_from(s, run_id, 0)
-                s.execute(delete(Evaluation).where(Evaluation.run_id == run_id,
-                                                   Evaluation.step.is_not(None)))
-                s.flush()
+            forget_training(conn, run_id)
     path = Path(cdir)
     mine = path.name == run_folder_name(run_id, uid)
     owner = _owner(path) if path.is_dir() else None

@@ -24,6 +24,7 @@ never touch each other's checkpoints.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import timedelta
 
@@ -267,18 +268,8 @@ def take_over_dead_attempt(engine: Engine, run_id: int, marker: str, why: str) -
     """A run still marked running by an earlier attempt whose worker id contains
     ``marker`` (the same job: Ray starts an attempt again only once the last one is dead)
     is re-queued to resume from its last checkpoint. True if it was."""
-    with engine.begin() as conn:
-        row = conn.execute(select(Run.status, Run.worker_id, Run.nodes)
-                           .where(Run.id == run_id)).one_or_none()
-        if row is None or row.status != "running" or marker not in (row.worker_id or ""):
-            return False
-        values = _dead_values(row.worker_id, why)
-        closed = _lost_attempt(row.nodes, row.worker_id)
-        if closed is not None:
-            values["nodes"] = closed
-        res = conn.execute(update(Run).where(Run.id == run_id, Run.status == "running",
-                                             Run.worker_id == row.worker_id).values(**values))
-        return res.rowcount == 1
+    return _close_dead_attempt(engine, run_id, marker,
+                               lambda worker_id: _dead_values(worker_id, why))
 
 
 def end_dead_attempt(engine: Engine, run_id: int, marker: str, status: str,
@@ -286,12 +277,22 @@ def end_dead_attempt(engine: Engine, run_id: int, marker: str, status: str,
     """Give ``status`` (failed, cancelled) to a run still marked running by an attempt
     whose worker id contains ``marker`` and that is dead and will not be tried again (its
     retries are used up, or it was killed)."""
+    return _close_dead_attempt(
+        engine, run_id, marker,
+        lambda _worker_id: {"status": status, "finished": utcnow(), "error": error})
+
+
+def _close_dead_attempt(engine: Engine, run_id: int, marker: str,
+                        values_for: Callable[[str | None], dict[str, object]]) -> bool:
+    """Set ``values_for(worker_id)`` on a run still marked running by the dead attempt
+    whose worker id contains ``marker``, closing that attempt in ``runs.nodes``; only if
+    no one else changed the run meanwhile. True if it was set."""
     with engine.begin() as conn:
         row = conn.execute(select(Run.status, Run.worker_id, Run.nodes)
                            .where(Run.id == run_id)).one_or_none()
         if row is None or row.status != "running" or marker not in (row.worker_id or ""):
             return False
-        values: dict[str, object] = {"status": status, "finished": utcnow(), "error": error}
+        values = values_for(row.worker_id)
         closed = _lost_attempt(row.nodes, row.worker_id)
         if closed is not None:
             values["nodes"] = closed

@@ -31,15 +31,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine, delete, select, update
-from sqlalchemy.orm import Session
+from sqlalchemy import Engine, select, update
 
-from torcs_lab.db.episodes import delete_episodes_from
-from torcs_lab.db.models import Evaluation, Run, new_run_uid
+from torcs_lab.db.models import Run, new_run_uid
 from torcs_lab.experiments.context import DbRunContext
 from torcs_lab.experiments.folders import (
     OWNER_FILE,
     CheckpointFolderError,
+    forget_training,
     prepare_start,
     run_folder_name,
     write_owner_file,
@@ -290,11 +289,7 @@ def prepare_run_storage(engine: Engine, run_id: int, resume: bool, storage: Stor
     with engine.begin() as conn:
         conn.execute(update(Run).where(Run.id == run_id).values(checkpoint_dir=uri))
         if not resume:
-            with Session(bind=conn) as s:
-                delete_episodes_from(s, run_id, 0)
-                s.execute(delete(Evaluation).where(Evaluation.run_id == run_id,
-                                                   Evaluation.step.is_not(None)))
-                s.flush()
+            forget_training(conn, run_id)
     local = scratch_dir(run_id, uid, worker_id)
     if resume:
         remote.download(local)
