@@ -164,3 +164,54 @@ def test_network_variants(norm: str, activation: str) -> None:
     assert y.shape == (1, 3) and torch.all(y[:, 1:] >= 0) and torch.all(y.abs() <= 1)
     c = Critic(29, 3, [64, 32, 16], activation=activation)
     assert c(torch.randn(4, 29), torch.rand(4, 3)).shape == (4, 1)
+
+
+@pytest.mark.parametrize("data,digest", HASHES_BEFORE_TD3)
+def test_pedals_at_the_default_keep_the_config_hash(data: dict, digest: str) -> None:
+    assert RunConfig.model_validate({**data, "pedals": "separate"}).config_hash() == digest
+    noise = {"theta": [0.6, 0.15], "mu": [0.0, 0.3], "sigma": [0.3, 0.15]}
+    one = RunConfig.model_validate({**data, "pedals": "one",
+                                    "agent": {**data.get("agent", {}), "noise": noise}})
+    assert one.config_hash() != digest
+
+
+def test_one_pedal_from_an_experiments_file(tmp_path: Path) -> None:
+    p = tmp_path / "exp.toml"
+    p.write_text("""
+[experiments.pedal]
+steps = 1000
+pedals = "one"
+agent.noise = { theta = [0.6, 0.15], mu = [0.0, 0.3], sigma = [0.3, 0.15] }
+""")
+    (run,) = load_experiments(p, check_tracks=False).get("pedal").runs()
+    assert run.config.pedals == "one" and run.config.agent.noise.mu == [0.0, 0.3]
+    # the paper's noise has three values (steer, accel, brake): the error says what to give
+    p.write_text("""
+[experiments.pedal]
+steps = 1000
+pedals = "one"
+""")
+    with pytest.raises(ConfigError, match=r"agent.noise.theta has 3 values; pedals = 'one' "
+                                          r"makes the action \(steer, pedal\): give 1 or 2"):
+        load_experiments(p, check_tracks=False)
+    p.write_text("""
+[experiments.pedal]
+steps = 1000
+pedals = "both"
+""")
+    with pytest.raises(ConfigError) as e:
+        load_experiments(p, check_tracks=False)
+    assert "pedals" in str(e.value) and "'separate' or 'one'" in str(e.value)
+
+
+def test_action_layouts() -> None:
+    from torcs_lab.common.control import action_layout, split_pedal
+
+    sep, one = action_layout("separate"), action_layout("one")
+    assert (sep.dim, sep.activations) == (3, ("tanh", "sigmoid", "sigmoid"))
+    assert (one.names, one.low, one.high, one.activations) == \
+        (("steer", "pedal"), (-1.0, -1.0), (1.0, 1.0), ("tanh", "tanh"))
+    assert split_pedal(0.7) == (0.7, 0.0) and split_pedal(-0.4) == (0.0, 0.4)
+    assert split_pedal(0.0) == (0.0, 0.0)
+    with pytest.raises(ValueError, match="allowed: separate, one"):
+        action_layout("both")

@@ -323,6 +323,39 @@ def test_manual_gear() -> None:
         env.close()
 
 
+def _speeds(env: TorcsEnv, actions: list[list[float]]) -> list[float]:
+    env.reset()
+    out = []
+    for a in actions:
+        obs, *_ = env.step(a)
+        out.append(float(obs["speedX"][0]))
+    return out
+
+
+def test_one_pedal_is_the_throttle_above_zero_and_the_brake_below() -> None:
+    from torcs_lab.common.control import split_pedal
+
+    one = TorcsEnv("g-track-1", pedals="one")
+    try:
+        assert one.action_space.shape == (2,)
+        assert one.action_space.low.tolist() == [-1.0, -1.0]
+        # full throttle, hard brake, then part throttle with a little steering
+        plan = [[0.0, 1.0]] * 120 + [[0.0, -1.0]] * 25 + [[0.02, 0.4]] * 15
+        speeds = _speeds(one, plan)
+        with pytest.raises(ValueError, match=r"expected 2: \[steer, pedal\]"):
+            one.step([0.0, 1.0, 0.0])
+        with pytest.raises(ValueError, match="pedal"):
+            one.step([0.0, math.nan])
+    finally:
+        one.close()
+    assert speeds[119] > 40 and speeds[144] < speeds[119] - 15, speeds  # it accelerates, brakes
+    two = TorcsEnv("g-track-1")
+    try:  # the same drive through the paper's three values, deterministically the same
+        assert _speeds(two, [[s, *split_pedal(p)] for s, p in plan]) == speeds
+    finally:
+        two.close()
+
+
 def test_bad_constructor_arguments() -> None:
     with pytest.raises(tracks.UnknownTrackError, match="installed tracks: .*g-track-1"):
         TorcsEnv("no-such-track")
@@ -339,6 +372,8 @@ def test_bad_constructor_arguments() -> None:
     for s in ("localhost", "host:port", "host:0", ":3001"):
         with pytest.raises(ValueError, match="server"):
             TorcsEnv(server=s)
+    with pytest.raises(ValueError, match="pedals = 'both'; allowed: separate, one"):
+        TorcsEnv(pedals="both")
 
 
 def test_bad_reset_options_and_car() -> None:

@@ -73,3 +73,29 @@ def test_yardstick_races_once_then_reads_the_cache(torcs_install: None, tmp_path
     monkeypatch.setattr("torcs_lab.training.baseline.run_baseline",
                         lambda *a, **k: pytest.fail("raced again instead of the cache"))
     assert yardstick.best_builtin_lap("g-track-1", "car1-trb1", robots=("berniw",)) == best
+
+
+def test_one_pedal_agent_trains_exports_and_drives(torcs_robot: None, tmp_path: Path) -> None:
+    from torcs_lab.agent import DDPGAgent
+    from torcs_lab.training.laps import agent_file_lap
+
+    cfg = RunConfig.model_validate({
+        "tracks": ["g-track-1"], "steps": 200, "seed": 2, "pedals": "one", "control_hz": 10,
+        "episode": {"max_steps": 100},
+        "agent": {"warmup_steps": 50, "batch_size": 16, "buffer_size": 1000,
+                  "noise": {"theta": [0.6, 0.15], "mu": [0.0, 0.3], "sigma": [0.3, 0.15]}}})
+    DDPGTrainer(device="cpu").train(cfg, LocalRunContext(checkpoint_dir=tmp_path / "run"))
+    checkpoint = ckpt.agent_path(tmp_path / "run", ckpt.LATEST)
+    agent = DDPGAgent.load(checkpoint)
+    assert agent.action_dim == 2 and agent.output_activations == ["tanh", "tanh"]
+    assert agent.buffer.size > 0 and agent.buffer.action_dim == 2
+    out = export_agent(checkpoint, cfg, tmp_path / "pedal.agent.pt", source="one pedal")
+    driver = load_driver(out)
+    assert driver.meta.pedals == "one" and driver.act(np.zeros(driver.builder.dim)).shape == (2,)
+    assert load_driver(checkpoint, cfg).meta.pedals == "one"
+    report = drive_agent(driver, "g-track-1", 1)  # 200 steps: it barely moves, or stalls
+    assert report.end in ("laps_done", "off_road", "turned", "stalled", "time_cap", "race_end")
+    # the lap's telemetry has the accel and brake the pedal gave: never both at once
+    frame = agent_file_lap(out, "g-track-1", 1).telemetry
+    assert len(frame) > 0 and ((frame["accel"] > 0) & (frame["brake"] > 0)).sum() == 0
+    assert frame["accel"].between(0, 1).all() and frame["brake"].between(0, 1).all()

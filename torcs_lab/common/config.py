@@ -24,7 +24,7 @@ from pydantic import (
     model_validator,
 )
 
-from torcs_lab.common.control import action_repeat
+from torcs_lab.common.control import Pedals, action_layout, action_repeat
 from torcs_lab.common.sensors import (
     DEFAULT_ANGLES,
     MASKS,
@@ -328,6 +328,10 @@ class RunConfig(_Strict):
     steps: Annotated[int, Field(gt=0)] = 5_000_000
     seed: int = 0
     control_hz: Annotated[float, Field(gt=0, le=50)] = 50.0
+    pedals: Pedals = "separate"
+    """The agent's action: ``separate`` (the paper's steer, accel, brake) or ``one`` (steer
+    and one pedal axis in [-1, 1], throttle above 0 and brake below; the noise settings
+    then have 2 values per dim: steer, pedal). See ``torcs_lab.common.control``."""
     car: str = "car1-trb1"
     episode: EpisodeSchedule = EpisodeSchedule()
     termination: Termination = Termination()
@@ -349,7 +353,18 @@ class RunConfig(_Strict):
     """How much the episode schedules were compressed when ``--steps`` changed the budget
     the experiment was written for (see ``scaled_to``); 1.0 when it did not."""
 
-    _added_fields = frozenset({"eval_every", "eval_train_tracks", "schedule_scale"})
+    _added_fields = frozenset({"eval_every", "eval_train_tracks", "schedule_scale", "pedals"})
+
+    @model_validator(mode="after")
+    def _noise_fits_the_action(self) -> RunConfig:
+        layout = action_layout(self.pedals)
+        for name in ("theta", "mu", "sigma"):
+            n = len(getattr(self.agent.noise, name))
+            if n not in (1, layout.dim):
+                raise ValueError(
+                    f"agent.noise.{name} has {n} values; pedals = {self.pedals!r} makes the "
+                    f"action ({', '.join(layout.names)}): give 1 or {layout.dim} values")
+        return self
 
     @field_validator("tracks")
     @classmethod

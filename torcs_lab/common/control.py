@@ -2,11 +2,20 @@
 
 The robot is called every 0.02 s of simulated time (50 Hz); a control rate below
 that repeats each action for ``action_repeat(control_hz)`` robot ticks.
+
+Two pedal layouts (``pedals`` in the run config): ``separate`` is the paper's action,
+(steer, accel, brake) with accel and brake each in [0, 1]; ``one`` is (steer, pedal), one
+axis in [-1, 1] that is the throttle above 0 and the brake below it. With ``one`` an agent
+cannot press both pedals at once, and an exploration noise centred on the pedal's mean
+brakes as often as it lifts: the paper's noise (brake mu -0.1, sigma 0.05) keeps the
+separate brake at 0 for the whole run.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Literal
 
 ROBOT_HZ = 50.0
 """Robot calls per simulated second (TORCS' RCM_MAX_DT_ROBOTS = 0.02 s)."""
@@ -17,6 +26,38 @@ ACTION_HIGH: tuple[float, ...] = (1.0, 1.0, 1.0)
 OUTPUT_ACTIVATIONS: tuple[str, ...] = ("tanh", "sigmoid", "sigmoid")
 """The actor's output squashing per action (paper section 3): steer in [-1, 1] (tanh),
 accel and brake in [0, 1] (sigmoid)."""
+
+
+Pedals = Literal["separate", "one"]
+PEDALS: tuple[str, ...] = ("separate", "one")
+
+
+@dataclass(frozen=True)
+class ActionLayout:
+    """The agent's action vector for a pedal layout: names, bounds, output squashing."""
+
+    names: tuple[str, ...]
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+    activations: tuple[str, ...]
+
+    @property
+    def dim(self) -> int:
+        return len(self.names)
+
+
+def action_layout(pedals: str = "separate") -> ActionLayout:
+    """The action vector an agent outputs with ``pedals`` (``separate`` or ``one``)."""
+    if pedals == "separate":
+        return ActionLayout(ACTION_NAMES, ACTION_LOW, ACTION_HIGH, OUTPUT_ACTIVATIONS)
+    if pedals == "one":
+        return ActionLayout(("steer", "pedal"), (-1.0, -1.0), (1.0, 1.0), ("tanh", "tanh"))
+    raise ValueError(f"pedals = {pedals!r}; allowed: {', '.join(PEDALS)}")
+
+
+def split_pedal(pedal: float) -> tuple[float, float]:
+    """(accel, brake) of the one-pedal axis: the throttle above 0, the brake below."""
+    return (pedal, 0.0) if pedal > 0.0 else (0.0, -pedal)
 
 
 def action_repeat(control_hz: float) -> int:

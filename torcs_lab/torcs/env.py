@@ -37,7 +37,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from torcs_lab.common.control import ACTION_HIGH, ACTION_LOW, ACTION_NAMES, ROBOT_HZ, action_repeat
+from torcs_lab.common.control import (
+    ACTION_NAMES,
+    ROBOT_HZ,
+    action_layout,
+    action_repeat,
+    split_pedal,
+)
 from torcs_lab.common.sensors import DEFAULT_ANGLES, STATE_SIZES
 from torcs_lab.torcs import install, launcher, scr, tracks
 from torcs_lab.torcs.errors import (
@@ -99,7 +105,8 @@ OBS_BOUNDS: dict[str, tuple[float, float]] = {
 
 _ACTION_NAMES = (*ACTION_NAMES, "gear")
 # the clipping bounds of steer, accel, brake (torcs_lab.common.control), unpacked once
-(_STEER_LO, _ACCEL_LO, _BRAKE_LO), (_STEER_HI, _ACCEL_HI, _BRAKE_HI) = ACTION_LOW, ACTION_HIGH
+(_STEER_LO, _ACCEL_LO, _BRAKE_LO), (_STEER_HI, _ACCEL_HI, _BRAKE_HI) = (
+    action_layout("separate").low, action_layout("separate").high)
 _RESET_OPTIONS = ("track", "laps")
 
 
@@ -154,8 +161,11 @@ class TorcsEnv(gym.Env):
             ``50 / control_hz`` robot ticks of 0.02 s).
         angles: the 19 range-finder angles in degrees (positive = right of the car's
             heading), sent in the SCR handshake; default -90..90 in steps of 10.
-        manual_gear: the action's 4th element is the gear (-1..6) instead of the
+        manual_gear: the action's last element is the gear (-1..6) instead of the
             automatic gearbox.
+        pedals: ``separate`` (the action is [steer, accel, brake]) or ``one`` ([steer,
+            pedal], the pedal in [-1, 1]: throttle above 0, brake below; see
+            :mod:`torcs_lab.common.control`).
         car: TORCS car name (``cars/<car>`` in the data folder).
         timeout_s: how long both sides wait for each other (handshake, each step), in wall
             time; default ``$TORCS_LAB_TIMEOUT_S`` or 10 s (raise it for a machine so busy
@@ -178,6 +188,7 @@ class TorcsEnv(gym.Env):
         control_hz: float = 50.0,
         angles: Sequence[float] | None = None,
         manual_gear: bool = False,
+        pedals: str = "separate",
         car: str = install.DEFAULT_CAR,
         timeout_s: float | None = None,
         server: str | None = None,
@@ -185,6 +196,7 @@ class TorcsEnv(gym.Env):
     ):
         super().__init__()
         self.action_repeat = action_repeat(control_hz)  # ValueError naming control_hz
+        layout = action_layout(pedals)  # ValueError naming pedals
         if timeout_s is None:
             timeout_s = default_timeout_s()
         if not isinstance(timeout_s, int | float) or not math.isfinite(timeout_s) or timeout_s <= 0:
@@ -197,14 +209,17 @@ class TorcsEnv(gym.Env):
         self.track = track
         self.control_hz = float(control_hz)
         self.manual_gear = bool(manual_gear)
+        self.pedals = pedals
+        self._one_pedal = pedals == "one"
         self.car = car
         self.timeout_s = float(timeout_s)
         self.reward_fn = reward_fn
         self.laps = launcher.DEFAULT_LAPS
 
-        n_act = 4 if self.manual_gear else 3
-        low = np.array([*ACTION_LOW, GEAR_MIN][:n_act], dtype=np.float32)
-        high = np.array([*ACTION_HIGH, GEAR_MAX][:n_act], dtype=np.float32)
+        gear = (GEAR_MIN,) if self.manual_gear else ()
+        low = np.array([*layout.low, *gear], dtype=np.float32)
+        high = np.array([*layout.high, *(GEAR_MAX,) * len(gear)], dtype=np.float32)
+        self._action_names = (*layout.names, *(("gear",) if self.manual_gear else ()))
         self.action_space = spaces.Box(low, high, dtype=np.float32)
         self.observation_space = _observation_space()
 
@@ -372,23 +387,26 @@ class TorcsEnv(gym.Env):
             self._done = not self.race.running
 
     def _action(self, action: Any) -> tuple[float, float, float, int]:
-        n = 4 if self.manual_gear else 3
+        names = self._action_names
+        n = len(names)
         try:
             if type(action) is np.ndarray and action.shape == (n,):
                 vals = action.tolist()
             else:
                 vals = [float(v) for v in np.ravel(np.asarray(action, dtype=object))]
         except (TypeError, ValueError) as e:
-            raise ValueError(
-                f"action {action!r}: expected numbers [steer, accel, brake"
-                f"{', gear' if self.manual_gear else ''}]"
-            ) from e
+            raise ValueError(f"action {action!r}: expected numbers [{', '.join(names)}]") from e
         if len(vals) != n:
-            raise ValueError(
-                f"action has {len(vals)} values, expected {n}: [steer, accel, "
-                f"brake{', gear' if self.manual_gear else ''}]"
-            )
-        steer, accel, brake = vals[0], vals[1], vals[2]
+            raise ValueError(f"action has {len(vals)} values, expected {n}: [{', '.join(names)}]")
+        if self._one_pedal:
+            steer, pedal = vals[0], vals[1]
+            if not (-_INF < steer < _INF and -_INF < pedal < _INF):
+                for name, v in zip(names, vals, strict=False):
+                    if not math.isfinite(v):
+                        raise ValueError(f"action {name} = {v}: must be finite")
+            accel, brake = split_pedal(pedal)
+        else:
+            steer, accel, brake = vals[0], vals[1], vals[2]
         # chained comparisons are False for NaN: one test per value, no function calls
         if not (-_INF < steer < _INF and -_INF < accel < _INF and -_INF < brake < _INF):
             for name, v in zip(_ACTION_NAMES, vals, strict=False):
@@ -398,7 +416,7 @@ class TorcsEnv(gym.Env):
         accel = _ACCEL_LO if accel < _ACCEL_LO else (_ACCEL_HI if accel > _ACCEL_HI else accel)
         brake = _BRAKE_LO if brake < _BRAKE_LO else (_BRAKE_HI if brake > _BRAKE_HI else brake)
         if self.manual_gear:
-            g = vals[3]
+            g = vals[-1]
             if not math.isfinite(g):
                 raise ValueError(f"action gear = {g}: must be finite")
             g = int(round(g))

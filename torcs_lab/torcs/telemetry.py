@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from torcs_lab.common.control import split_pedal
 from torcs_lab.db.telemetry import lap_numbers, normalise
 
 if TYPE_CHECKING:
@@ -52,6 +53,7 @@ class DriveRecorder:
 
     def __init__(self, env: Any):
         self.env = env
+        self._one_pedal = getattr(env, "pedals", "separate") == "one"
         self._rows: list[tuple[float, ...]] = []
 
     def __len__(self) -> int:
@@ -61,8 +63,11 @@ class DriveRecorder:
         """The state ``obs`` (with its ``info``) and the ``action`` about to be sent."""
         a = np.asarray(action, dtype=np.float64).ravel()
         steer = min(1.0, max(-1.0, float(a[0])))
-        accel = min(1.0, max(0.0, float(a[1])))
-        brake = min(1.0, max(0.0, float(a[2])))
+        if self._one_pedal:  # [steer, pedal]: recorded as the accel and brake it gives
+            accel, brake = split_pedal(min(1.0, max(-1.0, float(a[1]))))
+        else:
+            accel = min(1.0, max(0.0, float(a[1])))
+            brake = min(1.0, max(0.0, float(a[2])))
         pose = self.env.pose() if hasattr(self.env, "pose") else None
         x, y, z, yaw = pose if pose is not None else (np.nan,) * 4
         cur, dfs, dr, spd, gear, tp, dmg, rpm = (

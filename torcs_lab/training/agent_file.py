@@ -36,6 +36,20 @@ class AgentMeta:
     car: str
     source: str  # e.g. "run12 (odd-vs-even/odd, seed 0) latest.pt at step 150000"
     config_hash: str
+    pedals: str = "separate"  # files written before the one-pedal layout have none
+
+    @classmethod
+    def of_run(cls, config: RunConfig, source: str) -> AgentMeta:
+        return cls(sensors=config.sensors.model_dump(mode="json"), control_hz=config.control_hz,
+                   car=config.car, source=source, config_hash=config.config_hash(),
+                   pedals=config.pedals)
+
+    def env(self, track: str) -> Any:
+        """The simulator on ``track`` as this driver observes and acts."""
+        from torcs_lab.torcs.env import TorcsEnv
+
+        return TorcsEnv(track, control_hz=self.control_hz, pedals=self.pedals,
+                        angles=list(Sensors.model_validate(self.sensors).angles), car=self.car)
 
 
 class Driver:
@@ -72,9 +86,7 @@ def export_agent(checkpoint: Path, config: RunConfig, out: Path, source: str) ->
     from torcs_lab.agent import DDPGAgent
 
     agent = DDPGAgent.load(checkpoint, "cpu")
-    meta = AgentMeta(sensors=config.sensors.model_dump(mode="json"),
-                     control_hz=config.control_hz, car=config.car, source=source,
-                     config_hash=config.config_hash())
+    meta = AgentMeta.of_run(config, source)
     state = {"format": AGENT_FORMAT, "version": AGENT_VERSION,
              "actor_spec": json.dumps(_actor_spec(agent)), "meta": json.dumps(asdict(meta)),
              "actor": {k: v.detach().clone() for k, v in agent.actor.state_dict().items()}}
@@ -119,8 +131,7 @@ def load_driver(path: Path, config: RunConfig | None = None) -> Driver:
                 "low": st["action_low"], "high": st["action_high"],
                 "hidden": cfg["actor_hidden"], "activation": cfg["activation"],
                 "norm": cfg["norm"], "final_init": cfg["final_init"]}
-        meta = AgentMeta(config.sensors.model_dump(mode="json"), config.control_hz,
-                         config.car, str(path), config.config_hash())
+        meta = AgentMeta.of_run(config, str(path))
         weights = st["actor"]
     else:
         raise AgentFileError(f"agent file {path}: not a torcs-lab agent file")
@@ -153,12 +164,10 @@ def drive_agent(driver: Driver, track: str, laps: int = 1, *,
                 builtin: tuple[str, float] | None = None) -> DriveReport:
     """Drive ``driver`` on ``track`` for ``laps`` laps (or until it leaves the road, turns
     around or stalls). ``builtin``: (driver, best lap s) of the yardstick robot."""
-    from torcs_lab.torcs.env import TorcsEnv
     from torcs_lab.training.evaluate import drive
 
     meta = driver.meta
-    env = TorcsEnv(track, control_hz=meta.control_hz,
-                   angles=list(Sensors.model_validate(meta.sensors).angles), car=meta.car)
+    env = meta.env(track)
     try:
         r = drive(env, driver.act, driver.builder, track, laps, control_hz=meta.control_hz)
     finally:

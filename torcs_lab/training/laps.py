@@ -42,15 +42,12 @@ def store_drive_telemetry(engine: Any, result: Any, *, driver: str, car: str, hz
 
 def agent_file_lap(path: Path, track: str, lap: int) -> LapSource:
     """Drive the agent file ``path`` (``training.agent_file``) on ``track`` for ``lap`` laps."""
-    from torcs_lab.common.config import Sensors
-    from torcs_lab.torcs.env import TorcsEnv
     from torcs_lab.training.agent_file import load_driver
     from torcs_lab.training.evaluate import drive
 
     driver = load_driver(path)
     meta = driver.meta
-    env = TorcsEnv(track, control_hz=meta.control_hz,
-                   angles=list(Sensors.model_validate(meta.sensors).angles), car=meta.car)
+    env = meta.env(track)
     try:
         r = drive(env, driver.act, driver.builder, track, lap, control_hz=meta.control_hz,
                   keep_going=True, record=True)

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from torcs_lab.common.config import RunConfig
-from torcs_lab.common.control import ACTION_HIGH, ACTION_LOW, OUTPUT_ACTIVATIONS
+from torcs_lab.common.control import action_layout
 
 
 def track_rng(seed: int) -> np.random.Generator:
@@ -53,16 +53,17 @@ def make_env(config: RunConfig) -> Any:
     """The real simulator for a run (imported lazily: the module loads without TORCS)."""
     from torcs_lab.torcs.env import TorcsEnv
 
-    return TorcsEnv(config.tracks[0], control_hz=config.control_hz,
+    return TorcsEnv(config.tracks[0], control_hz=config.control_hz, pedals=config.pedals,
                     angles=list(config.sensors.angles), car=config.car)
 
 
 def make_agent(config: RunConfig, obs_dim: int, device: str) -> Any:
     from torcs_lab.agent import DDPGAgent
 
-    return DDPGAgent(obs_dim, np.array(ACTION_LOW, dtype=np.float32),
-                     np.array(ACTION_HIGH, dtype=np.float32), config.agent,
-                     output_activations=OUTPUT_ACTIVATIONS, device=device, seed=config.seed)
+    layout = action_layout(config.pedals)
+    return DDPGAgent(obs_dim, np.array(layout.low, dtype=np.float32),
+                     np.array(layout.high, dtype=np.float32), config.agent,
+                     output_activations=layout.activations, device=device, seed=config.seed)
 
 
 def load_agent(path: Path, device: str, update_impl: str | None = None) -> Any:
