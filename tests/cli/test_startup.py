@@ -60,10 +60,13 @@ def test_reading_commands_import_neither_torch_nor_plotnine(workdir: Path) -> No
 
 def test_runs_and_show_import_neither_pandas_nor_alembic(workdir: Path) -> None:
     """`runs` and `show` read the runs row and SQL aggregates (no pandas) and check the
-    schema by plain SQL (Alembic only when a migration has to run)."""
+    schema by plain SQL (Alembic only when a migration has to run); on a SQLite file at
+    the head, through sqlite3 (torcs_lab.db.direct): no SQLAlchemy either."""
     invoke("run", "single-vs-multi-track", "--seeds", "0")
     first, second = _loaded_after([["runs"], ["show", "run1"]], workdir)
-    assert "pandas" not in first["loaded"] and "pandas" not in second["loaded"]
+    assert first["loaded"] == [] and second["loaded"] == [], (first, second)
+    assert "run1" in first["output"] and "evaluations" not in first["output"]
+    assert "resolved config" in second["output"]
     proc = subprocess.run([sys.executable, "-c", SCRIPT.replace(
         '("torch", "plotnine", "pandas", "sqlalchemy")', '("alembic", "pydantic")'),
         json.dumps([["runs"]])], cwd=workdir, capture_output=True, text=True, timeout=300)

@@ -209,7 +209,8 @@ def test_heads_read_off_the_files_equal_alembics() -> None:
     must be what Alembic itself says."""
     from alembic.script import ScriptDirectory
 
-    from torcs_lab.db.engine import _heads_from_files, alembic_config
+    from torcs_lab.db.engine import alembic_config
+    from torcs_lab.db.location import heads_from_files
 
-    assert _heads_from_files() == tuple(sorted(ScriptDirectory.from_config(
+    assert heads_from_files() == tuple(sorted(ScriptDirectory.from_config(
         alembic_config()).get_heads())) == (HEAD,)

@@ -117,6 +117,15 @@ def open_db(db: str | None, *, write: bool = True) -> Engine:
                    f"{mask_text(first)}") from None
 
 
+def open_reader(db: str | None) -> Any:
+    """What ``runs`` and ``show`` read ``--db`` through: a SQLite file at the migrations'
+    head by plain sqlite3 (``torcs_lab.db.direct``: no SQLAlchemy to import), anything
+    else as ``open_db(db, write=False)`` opens it."""
+    from torcs_lab.db.direct import DirectReader
+
+    return DirectReader.open(db) or open_db(db, write=False)
+
+
 def db_url(db: str | None) -> str:
     """The URL to connect with (it may hold a password: never print it; see
     ``shown_db_url``)."""

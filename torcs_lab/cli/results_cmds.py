@@ -24,6 +24,7 @@ from torcs_lab.cli.options import (
     load_experiments_file,
     metres,
     open_db,
+    open_reader,
     run_argument,
     run_id,
     warn,
@@ -59,11 +60,10 @@ def runs_cmd(
     The smoothed return is the mean return of the run's last 20 episodes, as everywhere
     in torcs-lab. Reads the runs table only: as fast at a million episodes as at ten.
     """
-    from torcs_lab.db import list_runs
+    from torcs_lab.db.direct import reads_of
     from torcs_lab.experiments.workers import display_status
 
-    engine = open_db(db, write=False)
-    runs = list_runs(engine, experiment=experiment, status=status)
+    runs = reads_of(open_reader(db)).list_runs(experiment=experiment, status=status)
     notes = any(r.note for r in runs)
     cols = ["run", "experiment", "variant", "seed", "status", "steps", "episodes",
             "last return", f"smoothed ({SMOOTHED})", "config"]
@@ -101,12 +101,13 @@ def show_cmd(
 
     Reads the run's row and a few aggregates, not its episodes: instant at any size.
     """
-    from torcs_lab.db import RunNotFoundError
+    from torcs_lab.db.direct import reads_of
+    from torcs_lab.db.runinfo import RunNotFoundError
     from torcs_lab.plots.summary import sparkline, summarize_run
 
-    engine = open_db(db, write=False)
+    reads = reads_of(open_reader(db))
     try:
-        s = summarize_run(engine, run_id(run), last_n=last)
+        s = summarize_run(reads, run_id(run), last_n=last)
     except RunNotFoundError as e:
         raise fail(str(e)) from e
     i = s.info
@@ -136,23 +137,24 @@ def show_cmd(
         console.print(f"best lap {track}: {lap:.2f} s{extra}")
     if s.returns:
         console.print(f"returns  {sparkline(s.returns)}")
-    _print_periodic_evaluations(engine, i)
+    _print_periodic_evaluations(reads, i)
     if i.error:
         console.print(f"[red]error:[/red] {i.error}", highlight=False)
+    # the config as stored when the run was queued (every knob resolved then; knobs added
+    # to torcs-lab since are at their defaults and left out, as in the config hash)
     console.print("[bold]resolved config[/bold]")
-    console.print_json(json.dumps(i.config.model_dump(mode="json")))
+    console.print_json(json.dumps(i.config_data))
 
 
-def _print_periodic_evaluations(engine: Any, info: Any) -> None:
+def _print_periodic_evaluations(reads: Any, info: Any) -> None:
     """One line per evaluation point: tracks lapped and metres before leaving the road."""
-    from torcs_lab.db import evaluations_of
-
-    evals = [e for e in evaluations_of(engine, info.id) if e.step is not None]
+    evals = [e for e in reads.evaluations_of(info.id) if e.step is not None]
     if not evals:
         return
-    held, train = set(info.config.eval_tracks), set(info.config.tracks)
+    config = info.config_data  # (eval_tracks, tracks, eval_laps: in every stored config)
+    held, train = set(config["eval_tracks"]), set(config["tracks"])
     console.print("[bold]evaluations during training[/bold] (deterministic policy, "
-                  f"{info.config.eval_laps} lap(s) per track)")
+                  f"{config['eval_laps']} lap(s) per track)")
     for step in sorted({e.step for e in evals}):
         parts = []
         for name, tracks in (("held-out", held), ("training", train)):

@@ -8,31 +8,22 @@ caller owns the transaction and commits).
 
 from __future__ import annotations
 
-import re
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
-from datetime import datetime
-from functools import cached_property
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session, contains_eager
 
 from torcs_lab.db.engine import session_scope
 from torcs_lab.db.models import Experiment, Run
+from torcs_lab.db.runinfo import RunInfo, RunNotFoundError, parse_run_ref, run_name
 
 if TYPE_CHECKING:  # pragma: no cover
     from torcs_lab.common.config import RunConfig
 
 SessionOrEngine = Session | Engine
-
-_RUN_REF = re.compile(r"^(?:run)?(\d+)$", re.IGNORECASE)
-
-
-class RunNotFoundError(LookupError):
-    """A run name/id that is not in the database."""
 
 
 @contextmanager
@@ -44,63 +35,6 @@ def session_for(db: SessionOrEngine) -> Iterator[Session]:
         return
     with session_scope(db) as s:
         yield s
-
-
-def run_name(run_id: int) -> str:
-    """How the CLI names a run: ``run12``."""
-    return f"run{run_id}"
-
-
-def parse_run_ref(ref: str | int) -> int:
-    """``"run12"``, ``"12"`` or ``12`` -> 12; ValueError names what is allowed."""
-    if isinstance(ref, int):
-        return ref
-    m = _RUN_REF.match(ref.strip())
-    if not m:
-        raise ValueError(f"bad run name {ref!r}: expected a run as the CLI prints it, e.g. run12")
-    return int(m.group(1))
-
-
-@dataclass(frozen=True)
-class RunInfo:
-    """A run's row, detached from the session."""
-
-    id: int
-    name: str
-    experiment: str
-    variant: str
-    seed: int
-    status: str
-    config_data: dict[str, Any]  # the stored JSON; ``config`` validates it on first use
-    config_hash: str
-    steps: int
-    steps_done: int
-    note: str | None
-    checkpoint_dir: Path | None
-    created: datetime
-    started: datetime | None
-    finished: datetime | None
-    heartbeat: datetime | None
-    attempts: int
-    worker_id: str | None
-    host: str | None
-    git_commit: str | None
-    git_dirty: bool | None
-    error: str | None
-    # episode statistics (kept on the runs row by torcs_lab.db.episodes.record_episode)
-    n_episodes: int = 0
-    episode_steps: int = 0  # the step counter at the end of the last episode
-    episode_wall_s: float = 0.0
-    last_return: float | None = None
-    best_return: float | None = None
-    smoothed_return: float | None = None  # mean of the last SMOOTHING_EPISODES
-
-    @cached_property
-    def config(self) -> RunConfig:
-        """The resolved config the run was (or will be) trained with."""
-        from torcs_lab.common.config import RunConfig  # pydantic: only when a config is read
-
-        return RunConfig.model_validate(self.config_data)
 
 
 def _info(run: Run) -> RunInfo:

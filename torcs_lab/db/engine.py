@@ -18,8 +18,6 @@ Every failure is a one-line ``torcs_lab.db.errors.DatabaseError`` naming the dat
 from __future__ import annotations
 
 import os
-import re
-import sqlite3
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from functools import lru_cache
@@ -37,34 +35,20 @@ from torcs_lab.db.errors import (
     mask_url,
     sqlite_readonly_message,
 )
-from torcs_lab.paths import REPO_ROOT, results_dir
+from torcs_lab.db.location import (
+    BUSY_TIMEOUT_MS,
+    connect_sqlite_readonly,
+    heads_from_files,
+    migrations_dir,
+    resolve_db_url,
+)
 
-ENV_DB = "TORCS_LAB_DB"
-BUSY_TIMEOUT_MS = 60_000
 PG_CONNECT_TIMEOUT_S = 10
 SUPPORTED_BACKENDS = ("sqlite", "postgresql")
 # Any 64-bit number works; it only has to be the same for every torcs-lab process.
 _PG_MIGRATION_LOCK = 7_311_842_001
 
 Announce = Callable[[str], None]
-
-
-def default_db_url() -> str:
-    return f"sqlite:///{results_dir() / 'torcs-lab.db'}"
-
-
-def normalize_db_url(url: str) -> str:
-    """``postgres://`` and ``postgresql://`` mean psycopg 3 (the driver torcs-lab ships in
-    its ``postgres`` extra); every other URL is returned as given."""
-    for prefix in ("postgres://", "postgresql://"):
-        if url.startswith(prefix):
-            return "postgresql+psycopg://" + url[len(prefix):]
-    return url
-
-
-def resolve_db_url(url: str | None = None) -> str:
-    """``url`` if given, else ``$TORCS_LAB_DB``, else SQLite at ``results/torcs-lab.db``."""
-    return normalize_db_url(url or os.environ.get(ENV_DB) or default_db_url())
 
 
 def check_db_url(url: str | None = None) -> URL:
@@ -130,14 +114,7 @@ def make_engine(url: str | None = None, *, readonly: bool = False) -> Engine:
     if path is not None:
         kwargs["connect_args"] = {"timeout": BUSY_TIMEOUT_MS / 1000}
         if readonly:
-            mode = "mode=ro" if os.access(path.parent, os.W_OK) else "immutable=1"
-            uri = f"{Path(path).resolve().as_uri()}?{mode}"
-
-            def creator() -> sqlite3.Connection:
-                return sqlite3.connect(uri, uri=True, timeout=BUSY_TIMEOUT_MS / 1000,
-                                       check_same_thread=False)
-
-            kwargs = {"creator": creator}
+            kwargs = {"creator": lambda: connect_sqlite_readonly(path)}
     elif make_url(url).get_backend_name() == "postgresql":
         kwargs["connect_args"] = {"connect_timeout": PG_CONNECT_TIMEOUT_S}
     try:
@@ -147,25 +124,6 @@ def make_engine(url: str | None = None, *, readonly: bool = False) -> Engine:
     if engine.dialect.name == "sqlite":
         _sqlite_hooks(engine, readonly=readonly)
     return engine
-
-
-def migrations_dir() -> Path:
-    """The Alembic script folder: ``migrations/`` of the checkout, or the installed package
-    ``torcs_lab.migrations`` (see pyproject's package-dir mapping)."""
-    repo = REPO_ROOT / "migrations"
-    if (repo / "env.py").is_file():
-        return repo
-    try:
-        from importlib.resources import files
-
-        installed = Path(str(files("torcs_lab.migrations")))
-        if (installed / "env.py").is_file():
-            return installed
-    except ModuleNotFoundError:
-        pass
-    raise FileNotFoundError(
-        f"Alembic migrations not found (looked in {repo} and the torcs_lab.migrations package)"
-    )
 
 
 def alembic_config(url: str | None = None):  # type: ignore[no-untyped-def]
@@ -182,33 +140,12 @@ def alembic_config(url: str | None = None):  # type: ignore[no-untyped-def]
 def head_revisions() -> tuple[str, ...]:
     """The migrations' head revision(s): read off the files when they declare them plainly
     (no Alembic import), else from Alembic's script directory."""
-    heads = _heads_from_files()
+    heads = heads_from_files()
     if heads is not None:
         return heads
     from alembic.script import ScriptDirectory
 
     return tuple(sorted(ScriptDirectory.from_config(alembic_config()).get_heads()))
-
-
-_REVISION = re.compile(r'^revision\s*=\s*"([^"]+)"', re.MULTILINE)
-_DOWN_REVISION = re.compile(r'^down_revision\s*=\s*(None|"[^"]*")', re.MULTILINE)
-
-
-@lru_cache(maxsize=1)
-def _heads_from_files() -> tuple[str, ...] | None:
-    """The head revision(s), read off the migration files' ``revision``/``down_revision``
-    lines without importing Alembic (200 ms of every command's start-up); None when a file
-    does not declare them that plainly (then Alembic is asked)."""
-    revisions, downs = set(), set()
-    for path in (migrations_dir() / "versions").glob("[!_]*.py"):
-        source = path.read_text()
-        rev, down = _REVISION.search(source), _DOWN_REVISION.search(source)
-        if rev is None or down is None:
-            return None
-        revisions.add(rev.group(1))
-        if down.group(1) != "None":
-            downs.add(down.group(1).strip('"'))
-    return tuple(sorted(revisions - downs)) or None
 
 
 def _stored_revisions(engine: Engine) -> tuple[str, ...] | None:

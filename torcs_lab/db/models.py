@@ -9,7 +9,7 @@ Timestamps are naive UTC (``utcnow()``).
 from __future__ import annotations
 
 import uuid
-from datetime import UTC, datetime
+from datetime import datetime
 from typing import Any
 
 from sqlalchemy import (
@@ -27,17 +27,14 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 
+from torcs_lab.db.runinfo import utcnow
+
 RUN_STATUSES = ("queued", "running", "done", "failed", "cancelled")
 
 
 def new_run_uid() -> str:
     """A fresh ``runs.uid``: 32 random hex digits."""
     return uuid.uuid4().hex
-
-
-def utcnow() -> datetime:
-    """Naive UTC now: what every timestamp column holds (portable across dialects)."""
-    return datetime.now(UTC).replace(tzinfo=None)
 
 
 class Base(DeclarativeBase):

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
-from torcs_lab.db.models import utcnow
+from torcs_lab.db.runinfo import utcnow
 
 ENV_STALE_S = "TORCS_LAB_STALE_S"
 DEFAULT_STALE_S = 120.0

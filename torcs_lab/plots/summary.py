@@ -1,25 +1,18 @@
 """What ``show`` and ``compare`` print for a run, read from the runs row and a few small
 SQL queries: the cost does not grow with the run's episodes (nor with anyone else's).
 
-Imports neither pandas nor plotnine, so ``show`` starts at once.
+Imports neither pandas nor plotnine, nor SQLAlchemy when handed a
+``torcs_lab.db.direct.DirectReader``, so ``show`` starts at once.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-
-from sqlalchemy import Engine
+from typing import Any
 
 from torcs_lab.common.summaries import SMOOTHING_EPISODES
-from torcs_lab.db import (
-    RunInfo,
-    best_baseline_lap,
-    best_laps,
-    get_run,
-    mean_of_last,
-    returns_downsampled,
-    steps_to_threshold,
-)
+from torcs_lab.db.direct import reads_of
+from torcs_lab.db.runinfo import RunInfo
 
 SPARK = "▁▂▃▄▅▆▇█"
 SPARK_WIDTH = 60
@@ -71,27 +64,32 @@ class RunSummary:
 
 
 def summarize_run(
-    engine: Engine,
+    db: Any,
     ref: str | int,
     *,
     last_n: int = SMOOTHING_EPISODES,
     threshold: float | None = None,
     window: int = SMOOTHING_EPISODES,
 ) -> RunSummary:
-    """The summary of run ``ref`` (``last_n``: episodes of the smoothed return; the
-    threshold is reached when the rolling mean over ``window`` episodes gets there)."""
-    info = get_run(engine, ref)
+    """The summary of run ``ref`` in ``db`` (an engine, or a ``DirectReader``;
+    ``last_n``: episodes of the smoothed return; the threshold is reached when the
+    rolling mean over ``window`` episodes gets there)."""
+    reads = reads_of(db)
+    info = reads.get_run(ref)
     if info.n_episodes == 0:
         return RunSummary(info, 0, info.steps_done, None, None, None, last_n, None,
                           threshold, 0.0)
     smoothed = info.smoothed_return if last_n == SMOOTHING_EPISODES else \
-        mean_of_last(engine, info.id, last_n)
-    reach = None if threshold is None else \
-        steps_to_threshold(engine, info.id, threshold, window)
-    laps = best_laps(engine, info.id)
+        reads.mean_of_last(info.id, last_n)
+    reach = None
+    if threshold is not None:  # (compare only, on an engine: its window function)
+        from torcs_lab.db.episodes import steps_to_threshold
+
+        reach = steps_to_threshold(db, info.id, threshold, window)
+    laps = reads.best_laps(info.id)
     ratios: dict[str, tuple[str, float]] = {}
     for track, lap in laps.items():
-        base = best_baseline_lap(engine, track, info.config.car)
+        base = reads.best_baseline_lap(track, info.config_data.get("car") or info.config.car)
         if base is not None and base[1] > 0:
             ratios[track] = (base[0], lap / base[1])
     return RunSummary(
@@ -107,5 +105,5 @@ def summarize_run(
         wall_s=info.episode_wall_s,
         best_laps=laps,
         baseline_ratio=ratios,
-        returns=returns_downsampled(engine, info.id, SPARK_WIDTH),
+        returns=reads.returns_downsampled(info.id, SPARK_WIDTH),
     )
