@@ -333,6 +333,10 @@ class RunConfig(_Strict):
     and one pedal axis in [-1, 1], throttle above 0 and brake below; the noise settings
     then have 2 values per dim: steer, pedal). See ``torcs_lab.common.control``."""
     car: str = "car1-trb1"
+    scripted_warmup_steps: Annotated[int, Field(ge=0)] = 0
+    """The run's first episodes, up to this many env steps, are driven by the scripted
+    driver (a target speed per episode, braking above it) instead of the agent; their
+    transitions fill the replay like the agent's own (``torcs_lab.training.warmup``)."""
     episode: EpisodeSchedule = EpisodeSchedule()
     termination: Termination = Termination()
     sensors: Sensors = Sensors()
@@ -353,7 +357,8 @@ class RunConfig(_Strict):
     """How much the episode schedules were compressed when ``--steps`` changed the budget
     the experiment was written for (see ``scaled_to``); 1.0 when it did not."""
 
-    _added_fields = frozenset({"eval_every", "eval_train_tracks", "schedule_scale", "pedals"})
+    _added_fields = frozenset({"eval_every", "eval_train_tracks", "schedule_scale", "pedals",
+                                "scripted_warmup_steps"})
 
     @model_validator(mode="after")
     def _noise_fits_the_action(self) -> RunConfig:

@@ -60,6 +60,11 @@ def split_pedal(pedal: float) -> tuple[float, float]:
     return (pedal, 0.0) if pedal > 0.0 else (0.0, -pedal)
 
 
+def join_pedals(accel: float, brake: float) -> float:
+    """The one-pedal value of an (accel, brake) pair: throttle minus brake."""
+    return accel - brake
+
+
 def action_repeat(control_hz: float) -> int:
     """Robot ticks per control step; ``ValueError`` unless ``control_hz`` divides 50."""
     if (not isinstance(control_hz, int | float) or isinstance(control_hz, bool)

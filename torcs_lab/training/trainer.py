@@ -64,6 +64,7 @@ from torcs_lab.training.termination import (
     TIME_LIMIT,
     TerminationMonitor,
 )
+from torcs_lab.training.warmup import ScriptedWarmup, drives
 
 SMOOTHING_WINDOW = SMOOTHING_EPISODES  # the smoothed return: one definition everywhere
 STOP_POLL_EVERY = 50  # steps between ctx.should_stop() polls
@@ -207,6 +208,7 @@ class DDPGTrainer:
         env = self.env_factory(config)
         monitor = TerminationMonitor(config.termination)
         evaluator = PeriodicEvaluator(config, self.env_factory)
+        warmup = ScriptedWarmup(config)
         evaluator.start(state.global_step)
         recent: deque[float] = deque(state.recent_returns, maxlen=SMOOTHING_WINDOW)
         env_errors, fatal_errors = simulator_errors()
@@ -244,8 +246,9 @@ class DDPGTrainer:
                     # overlap: send the action, update while the simulator runs the step,
                     # then read its observation (that update cannot see this step yet)
                     split = hasattr(env, "send_action") and hasattr(env, "receive")
+                    scripted = warmup.episode(k, state.global_step)
                     while True:
-                        action = agent.act(x, explore=True)
+                        action = drives(scripted, agent, obs, x)
                         if split:
                             env.send_action(action)
                             learned = agent.update()
