@@ -47,3 +47,38 @@ def test_scorecard_of_an_experiment_without_runs_says_so(paper_db: str) -> None:
     res = CliRunner().invoke(app, ["scorecard", "no-such-experiment", "--db", paper_db])
     assert res.exit_code != 0
     assert "no finished run of no-such-experiment" in res.output
+
+
+def test_scorecard_picks_the_agent_that_drove_the_training_tracks_best(paper_db: str) -> None:
+    from torcs_lab import db
+    from torcs_lab.common.summaries import evaluation_score
+
+    res = CliRunner().invoke(app, ["scorecard", "single-vs-multi-track", "--json",
+                                   "--pick", "train-best", "--db", paper_db])
+    assert res.exit_code == 0, res.output
+    engine = db.open_engine(paper_db)
+    checked = 0
+    for row in json.loads(res.output):
+        for seed in row["runs"]:
+            info = db.get_run(engine, seed["run"])
+            ev = db.evaluations_frame(engine, [info.id])
+            ev = ev[ev["step"].notna()]
+            train = ev[ev.track.isin(info.config.tracks)]
+            scores = {int(st): evaluation_score(list(g["laps"]),
+                                                list(g["distance_before_offroad_m"]))
+                      for st, g in train.groupby("step")}
+            best = max(scores.values())
+            assert scores[seed["picked_step"]] == best  # the best mark on training tracks
+            assert seed["picked_step"] == min(st for st, sc in scores.items() if sc == best)
+            at = ev[ev["step"] == seed["picked_step"]]
+            held = at[at.track.isin(info.config.eval_tracks)]
+            assert seed["heldout_laps"] == int((held["laps"] >= 1).sum())
+            checked += 1
+    assert checked == 6
+    final = CliRunner().invoke(app, ["scorecard", "single-vs-multi-track", "--json",
+                                     "--db", paper_db])
+    assert all(s["picked_step"] == s["steps"] for r in json.loads(final.output)
+               for s in r["runs"])  # final: the end of each run
+    bad = CliRunner().invoke(app, ["scorecard", "single-vs-multi-track", "--pick", "best",
+                                   "--db", paper_db])
+    assert bad.exit_code != 0 and "--pick 'best': allowed: final, train-best" in bad.output

@@ -47,6 +47,22 @@ def test_evaluations_at_each_mark_and_training_unchanged(torcs_robot: None,
                for e in with_eval.evaluations)
     assert [(e.index, e.track, e.length, e.episode_return) for e in with_eval.episodes] == \
         [(e.index, e.track, e.length, e.episode_return) for e in plain.episodes]
+    # eval-best: the agent at the first mark with the best score on the training track
+    # (g-track-1; the held-out g-track-2 never chooses)
+    from torcs_lab.common.summaries import evaluation_score
+    from torcs_lab.training import checkpoints as ckpt
+
+    scores = {step: evaluation_score([e.laps], [e.distance_before_offroad_m])
+              for step in steps for e in with_eval.evaluations
+              if e.step == step and e.track == "g-track-1"}
+    best_step = max(steps, key=lambda st: (scores[st], -st))
+    state = ckpt.load_state(tmp_path / "eval", ckpt.EVAL_BEST)
+    assert state.global_step == best_step
+    assert tuple(state.best_eval_score) == pytest.approx(scores[best_step])
+    assert ckpt.load_state(tmp_path / "eval", ckpt.LATEST).best_eval_score == \
+        state.best_eval_score
+    assert not ckpt.agent_path(tmp_path / "plain", ckpt.EVAL_BEST).exists()
+    assert ckpt.resolve_checkpoint(tmp_path / "eval", "eval-best").name == "eval-best.pt"
 
 
 def test_schedule_of_marks_and_tracks() -> None:

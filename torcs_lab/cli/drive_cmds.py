@@ -19,6 +19,7 @@ from torcs_lab.cli.options import (
     run_argument,
     split_list,
 )
+from torcs_lab.training.checkpoints import NAMED
 
 
 def drive_cmd(
@@ -80,8 +81,9 @@ def export_agent_cmd(
     run: str = run_argument("The run whose agent to export, as `torcs-lab runs` names it."),
     out: Path = typer.Option(..., "--out", "-o", metavar="FILE", help="The agent file to write."),
     checkpoint: str = typer.Option("best", "--checkpoint", metavar="NAME|FILE",
-                                   help="latest, best, previous, or the path of a checkpoint "
-                                   "file."),
+                                   help=f"{', '.join(NAMED)} (the agent at the periodic "
+                                   "evaluation that drove the training tracks best), or the "
+                                   "path of a checkpoint file."),
     db: str = db_option(),
 ) -> None:
     """Write a run's driver as a small agent file: the actor and how it observes (sensors,

@@ -17,9 +17,8 @@ from torcs_lab.cli.options import (
     fail,
     open_db,
 )
-from torcs_lab.training.checkpoints import BEST, LATEST, PREVIOUS
+from torcs_lab.training.checkpoints import LATEST, NAMED
 
-NAMED = (LATEST, BEST, PREVIOUS)
 FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
 ANIMATION_SUFFIXES = (".mp4", ".gif")
 

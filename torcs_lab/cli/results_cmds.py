@@ -406,10 +406,15 @@ def scorecard_cmd(
     experiment_names: list[str] = typer.Argument(
         ..., metavar="EXPERIMENT...", help="Experiments whose variants make the rows."),
     as_json: bool = typer.Option(False, "--json", help="The rows as JSON instead of Markdown."),
+    pick: str = typer.Option(
+        "final", "--pick", metavar="final|train-best",
+        help="Which agent of each seed: the final one, or the one at the evaluation mark "
+        "that drove the training tracks best (the eval-best checkpoint; chosen without "
+        "looking at the held-out tracks)."),
     experiments: Path = experiments_option(),
     db: str = db_option(),
 ) -> None:
-    """How well each variant's agents drive, over its seeds: seeds whose final agent laps
+    """How well each variant's agents drive, over its seeds: seeds whose agent laps
     at least 60 % of its training tracks, training and held-out tracks lapped, the median
     lap time over the best built-in robot's, and the steps to the first held-out lap.
 
@@ -417,21 +422,23 @@ def scorecard_cmd(
     (`torcs-lab baseline`); the definitions are in `torcs_lab/plots/scorecard.py`. The
     table of an ablation: `torcs-lab scorecard beyond`.
     """
-    from torcs_lab.plots.scorecard import scorecard, scorecard_json, scorecard_markdown
+    from torcs_lab.plots.scorecard import PICKS, scorecard, scorecard_json, scorecard_markdown
 
+    if pick not in PICKS:
+        raise fail(f"--pick {pick!r}: allowed: {', '.join(PICKS)}")
     labels: dict[tuple[str, str], str] = {}
     if experiments.exists():
         outlines = load_experiments_file(experiments, check_tracks=False).outlines()
         labels = {(name, v): label for name in experiment_names if name in outlines
                   for v, label in outlines[name].labels.items()}
     engine = open_db(db, write=False)
-    rows = scorecard(engine, experiment_names, labels)
+    rows = scorecard(engine, experiment_names, labels, pick=pick)  # type: ignore[arg-type]
     if not rows:
         raise fail(f"no finished run of {', '.join(experiment_names)} in {db}")
     if as_json:
         print(json.dumps(scorecard_json(rows), indent=1))
         return
-    print(scorecard_markdown(rows))
+    print(scorecard_markdown(rows, pick))  # type: ignore[arg-type]
 
 
 def register(app: typer.Typer) -> None:

@@ -20,9 +20,8 @@ from torcs_lab.cli.options import (
     run_argument,
     split_list,
 )
-from torcs_lab.training.checkpoints import BEST, LATEST, PREVIOUS
+from torcs_lab.training.checkpoints import LATEST, NAMED
 
-NAMED = (LATEST, BEST, PREVIOUS)  # the checkpoints --checkpoint takes by name
 Metric = Literal["distance", "laps"]
 METRIC_COLUMNS = {"distance": "distance_before_offroad_m", "laps": "laps"}
 TRACKS_EXAMPLE = "g-track-1,forza"

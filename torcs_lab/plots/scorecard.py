@@ -11,6 +11,13 @@ evaluations (the deterministic policy, one lap per track, ``eval_every``):
   of the same database; a lap on a track without a baseline does not count);
 - ``steps_to_heldout_lap``: per seed, the training step of the first evaluation in which
   a held-out track was lapped (``None``: never), and its median over the seeds that did.
+
+Which agent of a seed is scored (``pick``): ``final``, the policy at the end of the run;
+or ``train-best``, the policy at the evaluation mark that drove the *training* tracks best
+(``torcs_lab.common.summaries.evaluation_score``: tracks lapped, then mean distance; the
+first such mark), which the trainer keeps as the ``eval-best`` checkpoint. DDPG's policy
+gets better and worse again during a run; picking by the training tracks is model
+selection that never looks at the held-out tracks, so their numbers stay a test.
 """
 
 from __future__ import annotations
@@ -19,13 +26,17 @@ import math
 import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Literal
 
 from sqlalchemy import Engine
 
+from torcs_lab.common.summaries import evaluation_score
 from torcs_lab.db import evaluations_frame, list_runs
 from torcs_lab.db.results import best_baseline_lap
 
 DRIVES_SHARE = 0.6  # 3 of 5 training tracks: the recipe's goal in issue #12
+Pick = Literal["final", "train-best"]
+PICKS: tuple[str, ...] = ("final", "train-best")
 
 
 @dataclass
@@ -41,6 +52,7 @@ class SeedScore:
     heldout_tracks: int
     lap_ratios: list[float]
     first_heldout_lap_step: int | None
+    picked_step: int | None = None  # the evaluation mark whose agent is scored
 
     @property
     def drives(self) -> bool:
@@ -73,10 +85,28 @@ class VariantScore:
         return statistics.median(steps) if steps else None
 
 
+def _picked_step(v: object, train: set[str], pick: str) -> object:
+    """The evaluation mark scored for one run's evaluations ``v`` (pandas)."""
+    steps = sorted(v["step"].unique())  # type: ignore[attr-defined]
+    if pick == "final" or not steps:
+        return steps[-1] if steps else None
+    scored = []
+    for step in steps:
+        at = v[(v["step"] == step) & v.track.isin(train)]  # type: ignore[index,attr-defined]
+        if len(at):
+            scored.append((evaluation_score(list(at["laps"]),
+                                            list(at["distance_before_offroad_m"])), -step))
+    return -max(scored)[1] if scored else steps[-1]
+
+
 def scorecard(engine: Engine, experiments: Sequence[str],
-              labels: dict[tuple[str, str], str] | None = None) -> list[VariantScore]:
+              labels: dict[tuple[str, str], str] | None = None,
+              pick: Pick = "final") -> list[VariantScore]:
     """The rows of ``experiments``' variants (in the order runs were created), from their
-    finished runs; ``labels`` names variants (default: the variant's name)."""
+    finished runs; ``labels`` names variants (default: the variant's name); ``pick``: which
+    agent of each seed (module docstring)."""
+    if pick not in PICKS:
+        raise ValueError(f"pick = {pick!r}; allowed: {', '.join(PICKS)}")
     runs = [r for r in list_runs(engine, status="done") if r.experiment in experiments]
     ev = evaluations_frame(engine, [r.id for r in runs])
     ev = ev[ev["step"].notna()]
@@ -89,7 +119,8 @@ def scorecard(engine: Engine, experiments: Sequence[str],
         cfg = r.config
         held, train = set(cfg.eval_tracks), set(cfg.tracks)
         v = ev[ev.run_id == r.id]
-        last = v[v["step"] == v["step"].max()] if len(v) else v
+        step = _picked_step(v, train, pick)
+        last = v[v["step"] == step] if len(v) else v
         ratios = []
         for track, times in zip(last["track"], last["lap_times_s"], strict=True):
             if not times:
@@ -108,7 +139,7 @@ def scorecard(engine: Engine, experiments: Sequence[str],
             heldout_laps=int(((last.track.isin(held)) & (last["laps"] >= 1)).sum()),
             heldout_tracks=len(held), lap_ratios=ratios,
             first_heldout_lap_step=int(lapped_held["step"].min()) if len(lapped_held)
-            else None))
+            else None, picked_step=None if step is None else int(step)))
     return list(rows.values())
 
 
@@ -121,12 +152,15 @@ def _per_seed(values: Sequence[object]) -> str:
     return ", ".join(str(v) for v in values)
 
 
-def scorecard_markdown(rows: Sequence[VariantScore]) -> str:
-    """The table for results/README.md: one row per variant, per-seed values listed."""
+def scorecard_markdown(rows: Sequence[VariantScore], pick: Pick = "final") -> str:
+    """The table for results/README.md: one row per variant, per-seed values listed (with
+    ``train-best``, also the step of each seed's scored agent)."""
+    picked = pick == "train-best"
     lines = ["| variant | seeds | seeds that drive (>= 60 % of training tracks lapped) "
              "| training tracks lapped, per seed | held-out tracks lapped, per seed "
              "| median lap time / best built-in | steps to the first held-out lap, per seed "
-             "(median) |", "|---|---|---|---|---|---|---|"]
+             "(median) |" + (" agent at step, per seed |" if picked else ""),
+             "|---|---|---|---|---|---|---|" + ("---|" if picked else "")]
     for row in rows:
         s = row.seeds
         ratio = "-" if row.lap_ratio is None else \
@@ -139,7 +173,9 @@ def scorecard_markdown(rows: Sequence[VariantScore]) -> str:
             f"| {_per_seed(f'{x.train_laps}/{x.train_tracks}' for x in s)} "
             f"| {_per_seed(f'{x.heldout_laps}/{x.heldout_tracks}' for x in s)} "
             f"| {ratio} | {_per_seed(firsts)}"
-            f"{'' if med is None else f' ({med:,.0f})'} |")
+            f"{'' if med is None else f' ({med:,.0f})'} |"
+            + (f" {_per_seed(f'{x.picked_step:,}' for x in s if x.picked_step is not None)} |"
+               if picked else ""))
     return "\n".join(lines)
 
 
@@ -152,6 +188,7 @@ def scorecard_json(rows: Sequence[VariantScore]) -> list[dict[str, object]]:
                        "train_laps": s.train_laps, "train_tracks": s.train_tracks,
                        "heldout_laps": s.heldout_laps, "heldout_tracks": s.heldout_tracks,
                        "lap_ratios": s.lap_ratios,
-                       "first_heldout_lap_step": s.first_heldout_lap_step}
+                       "first_heldout_lap_step": s.first_heldout_lap_step,
+                       "picked_step": s.picked_step}
                       for s in r.seeds]}
             for r in rows]

@@ -39,6 +39,12 @@ from typing import Any
 LATEST = "latest"
 BEST = "best"
 PREVIOUS = "previous"
+EVAL_BEST = "eval-best"
+"""The agent at the periodic evaluation that drove the training tracks best (see
+``torcs_lab.common.summaries.evaluation_score``); without replay, written when one beats
+the earlier ones."""
+NAMED = (LATEST, BEST, PREVIOUS, EVAL_BEST)
+"""The checkpoints ``--checkpoint`` takes by name."""
 OWNER_FILE = "run.json"
 STATE_FORMAT = 2  # 1: no format key, no uid, no digest (before migration 0004)
 
@@ -68,6 +74,7 @@ class TrainerState:
     track_rng: dict[str, Any] = field(default_factory=dict)
     recent_returns: list[float] = field(default_factory=list)
     best_smoothed_return: float | None = None
+    best_eval_score: list[float] | None = None  # (tracks lapped, mean m) of ``eval-best``
     config_hash: str = ""
     finished: bool = False
     run_uid: str = ""  # the run's ``runs.uid`` ("" outside the runner, and before 0004)
@@ -282,7 +289,7 @@ def load_agent_checked(path: Path, *, run_uid: str | None = None,
 def damaged_hint(path: Path, which: str) -> str:
     """The way out after a damaged ``which`` checkpoint (for one-line messages)."""
     folder = path.parent
-    others = [n for n in (BEST, PREVIOUS, LATEST)
+    others = [n for n in (BEST, EVAL_BEST, PREVIOUS, LATEST)
               if n != which and agent_path(folder, n).is_file()]
     if not others:
         return "no other checkpoint is left in the folder"
@@ -292,9 +299,9 @@ def damaged_hint(path: Path, which: str) -> str:
 
 
 def resolve_checkpoint(checkpoint_dir: Path | None, which: str) -> Path:
-    """``latest`` / ``best`` / ``previous`` in ``checkpoint_dir``, or a path to an agent
-    file."""
-    if which in (LATEST, BEST, PREVIOUS):
+    """``latest`` / ``best`` / ``previous`` / ``eval-best`` in ``checkpoint_dir``, or a path
+    to an agent file."""
+    if which in NAMED:
         if checkpoint_dir is None:
             raise CheckpointMissing(f"checkpoint {which!r} needs the run's checkpoint folder")
         path = agent_path(checkpoint_dir, which)
@@ -307,5 +314,6 @@ def resolve_checkpoint(checkpoint_dir: Path | None, which: str) -> Path:
     path = Path(which).expanduser()
     if not path.is_file():
         raise CheckpointMissing(
-            f"checkpoint {which!r}: not 'latest', 'best', 'previous' or an existing file")
+            f"checkpoint {which!r}: not {', '.join(repr(n) for n in NAMED)} or an existing "
+            "file")
     return path

@@ -41,7 +41,7 @@ import numpy as np
 
 from torcs_lab.common.config import RunConfig
 from torcs_lab.common.records import EpisodeRecord, RunContext
-from torcs_lab.common.summaries import SMOOTHING_EPISODES
+from torcs_lab.common.summaries import SMOOTHING_EPISODES, evaluation_score
 from torcs_lab.training import checkpoints as ckpt
 from torcs_lab.training.parts import (
     ProgressBar,
@@ -342,7 +342,7 @@ class DDPGTrainer:
                 self._progress(ctx, bar, state, config, track, recent, steps_per_s,
                                last_return=record.episode_return)
                 if evaluator.due(state.global_step):
-                    ctx.record_evaluations(evaluator.run(agent, builder, state.global_step))
+                    self._evaluate(evaluator, agent, builder, state, config, ctx)
                 if state.episode % config.checkpoint_every == 0:  # counted from episode 0
                     self._checkpoint(agent, state, rng, ctx)
                     last_checkpoint = time.monotonic()
@@ -355,7 +355,7 @@ class DDPGTrainer:
             state.finished = state.global_step >= config.steps
             if state.finished and evaluator.enabled and evaluator.last_step != state.global_step:
                 # the final policy, on the same tracks: the last point of the curve
-                ctx.record_evaluations(evaluator.run(agent, builder, state.global_step))
+                self._evaluate(evaluator, agent, builder, state, config, ctx)
             stats.updates = int(getattr(agent, "updates", 0))
             self._checkpoint(agent, state, rng, ctx, regular=state.finished)
         finally:
@@ -364,6 +364,25 @@ class DDPGTrainer:
             close = getattr(env, "close", None)
             if close is not None:
                 close()
+
+    @staticmethod
+    def _evaluate(evaluator: PeriodicEvaluator, agent: Any, builder: Any,
+                  state: ckpt.TrainerState, config: RunConfig, ctx: RunContext) -> None:
+        """A periodic evaluation, recorded; the agent is kept as ``eval-best`` when it drove
+        the training tracks better than at every earlier mark (needs ``eval_train_tracks``:
+        held-out tracks never choose an agent)."""
+        records = evaluator.run(agent, builder, state.global_step)
+        ctx.record_evaluations(records)
+        train = [r for r in records if r.track in config.tracks]
+        if not config.eval_train_tracks or not train or ctx.lost:
+            return
+        score = evaluation_score([r.laps for r in train],
+                                 [r.distance_before_offroad_m for r in train])
+        if state.best_eval_score is None or score > tuple(state.best_eval_score):
+            state.best_eval_score = [float(score[0]), float(score[1])]
+            state.run_uid = state.run_uid or _run_uid(ctx)
+            ckpt.write_checkpoint(ctx.checkpoint_dir, ckpt.EVAL_BEST, agent, state.copy(),
+                                  include_replay=False)
 
     @staticmethod
     def _progress(ctx: RunContext, bar: ProgressBar | None, state: ckpt.TrainerState,
