@@ -17,7 +17,9 @@ run --variant no-low-rate --seeds 0
 run --variant one-pedal-demo --seeds 0,1,2
 run --variant unscaled-one-pedal --seeds 0,1,2
 run --variant no-early-end --seeds 1,2
-# still to run: seeds 1-2 of no-low-rate, crash-cost, td3, brake-noise; the 300k budget
+torcs-lab run beyond --variant unscaled-one-pedal --seeds 2 --workers 1 --db "$DB"   # 300k steps
+torcs-lab run beyond --variant one-pedal-demo --seeds 0 --workers 1 --db "$DB"       # 300k steps
+# still to run: seeds 0-1 at 300k; seeds 1-2 of no-low-rate, crash-cost, td3, brake-noise
 torcs-lab baseline --driver berniw,inferno --laps 2 --db "$DB" \
   --tracks g-track-1,forza,aalborg,alpine-1,wheel-1,g-track-2,e-track-3,ruudskogen,street-1
 torcs-lab report --experiment beyond --db "$DB" --out-dir results/beyond

@@ -82,3 +82,19 @@ def test_scorecard_picks_the_agent_that_drove_the_training_tracks_best(paper_db:
     bad = CliRunner().invoke(app, ["scorecard", "single-vs-multi-track", "--pick", "best",
                                    "--db", paper_db])
     assert bad.exit_code != 0 and "--pick 'best': allowed: final, train-best" in bad.output
+
+
+def test_a_variant_at_two_budgets_gets_a_row_per_budget(tmp_path: Path) -> None:
+    beyond = Path(__file__).parents[2] / "results" / "beyond" / "torcs-lab.db"
+    shutil.copy(beyond, tmp_path / "beyond.db")
+    res = CliRunner().invoke(app, ["scorecard", "beyond", "--json",
+                                   "--db", f"sqlite:///{tmp_path / 'beyond.db'}"])
+    assert res.exit_code == 0, res.output
+    rows = json.loads(res.output)
+    for row in rows:
+        assert len({s["steps"] for s in row["runs"]}) == 1, row["label"]  # one budget a row
+    pedal = [r for r in rows if r["variant"] == "unscaled-one-pedal"]
+    assert sorted(r["label"].rsplit(", ", 1)[1] for r in pedal) == \
+        ["150,000 steps", "300,000 steps"]
+    assert all(", " not in r["label"] or "steps" not in r["label"]
+               for r in rows if r["variant"] == "recipe")  # one budget: label as it is

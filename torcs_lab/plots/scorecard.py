@@ -12,6 +12,9 @@ evaluations (the deterministic policy, one lap per track, ``eval_every``):
 - ``steps_to_heldout_lap``: per seed, the training step of the first evaluation in which
   a held-out track was lapped (``None``: never), and its median over the seeds that did.
 
+A variant whose runs have different step budgets gets one row per budget (its label
+ending in the budget), so that seeds are only ever summed at the same budget.
+
 Which agent of a seed is scored (``pick``): ``final``, the policy at the end of the run;
 or ``train-best``, the policy at the evaluation mark that drove the *training* tracks best
 (``torcs_lab.common.summaries.evaluation_score``: tracks lapped, then mean distance; the
@@ -111,11 +114,18 @@ def scorecard(engine: Engine, experiments: Sequence[str],
     ev = evaluations_frame(engine, [r.id for r in runs])
     ev = ev[ev["step"].notna()]
     best: dict[tuple[str, str], float | None] = {}
-    rows: dict[tuple[str, str], VariantScore] = {}
-    for r in sorted(runs, key=lambda r: (list(experiments).index(r.experiment), r.id)):
+    rows: dict[tuple[str, str, int], VariantScore] = {}
+    # a variant run at several step budgets gets a row per budget, its label saying which
+    budgets: dict[tuple[str, str], set[int]] = {}
+    for r in runs:
+        budgets.setdefault((r.experiment, r.variant), set()).add(r.steps)
+    for r in sorted(runs, key=lambda r: (list(experiments).index(r.experiment), r.steps,
+                                         r.id)):
         key = (r.experiment, r.variant)
-        row = rows.setdefault(key, VariantScore(r.experiment, r.variant,
-                                                (labels or {}).get(key, r.variant)))
+        label = (labels or {}).get(key, r.variant)
+        if len(budgets[key]) > 1:
+            label = f"{label}, {r.steps:,} steps"
+        row = rows.setdefault((*key, r.steps), VariantScore(r.experiment, r.variant, label))
         cfg = r.config
         held, train = set(cfg.eval_tracks), set(cfg.tracks)
         v = ev[ev.run_id == r.id]
