@@ -118,12 +118,12 @@ def open_db(db: str | None, *, write: bool = True) -> Engine:
 
 
 def open_reader(db: str | None) -> Any:
-    """What ``runs`` and ``show`` read ``--db`` through: a SQLite file at the migrations'
-    head by plain sqlite3 (``torcs_lab.db.direct``: no SQLAlchemy to import), anything
-    else as ``open_db(db, write=False)`` opens it."""
-    from torcs_lab.db.direct import DirectReader
+    """What ``runs`` and ``show`` read ``--db`` through (``torcs_lab.db.direct``): a SQLite
+    file at the migrations' head by plain sqlite3 (no SQLAlchemy to import), anything else
+    through the ORM on ``open_db(db, write=False)``."""
+    from torcs_lab.db.direct import DirectReader, reads_of
 
-    return DirectReader.open(db) or open_db(db, write=False)
+    return DirectReader.open(db) or reads_of(open_db(db, write=False))
 
 
 def db_url(db: str | None) -> str:

@@ -60,10 +60,9 @@ def runs_cmd(
     The smoothed return is the mean return of the run's last 20 episodes, as everywhere
     in torcs-lab. Reads the runs table only: as fast at a million episodes as at ten.
     """
-    from torcs_lab.db.direct import reads_of
     from torcs_lab.experiments.workers import display_status
 
-    runs = reads_of(open_reader(db)).list_runs(experiment=experiment, status=status)
+    runs = open_reader(db).list_runs(experiment=experiment, status=status)
     notes = any(r.note for r in runs)
     cols = ["run", "experiment", "variant", "seed", "status", "steps", "episodes",
             "last return", f"smoothed ({SMOOTHED})", "config"]
@@ -101,11 +100,10 @@ def show_cmd(
 
     Reads the run's row and a few aggregates, not its episodes: instant at any size.
     """
-    from torcs_lab.db.direct import reads_of
     from torcs_lab.db.runinfo import RunNotFoundError
     from torcs_lab.plots.summary import sparkline, summarize_run
 
-    reads = reads_of(open_reader(db))
+    reads = open_reader(db)
     try:
         s = summarize_run(reads, run_id(run), last_n=last)
     except RunNotFoundError as e:

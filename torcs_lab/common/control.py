@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 ROBOT_HZ = 50.0
 """Robot calls per simulated second (TORCS' RCM_MAX_DT_ROBOTS = 0.02 s)."""
@@ -29,7 +29,7 @@ accel and brake in [0, 1] (sigmoid)."""
 
 
 Pedals = Literal["separate", "one"]
-PEDALS: tuple[str, ...] = ("separate", "one")
+PEDALS: tuple[str, ...] = get_args(Pedals)
 
 
 @dataclass(frozen=True)

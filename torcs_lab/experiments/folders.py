@@ -20,7 +20,8 @@ from sqlalchemy.orm import Session
 from torcs_lab.db.engine import sqlite_path
 from torcs_lab.db.episodes import delete_episodes_from
 from torcs_lab.db.errors import mask_url
-from torcs_lab.db.models import Evaluation, Run, new_run_uid, utcnow
+from torcs_lab.db.models import Evaluation, Run, new_run_uid
+from torcs_lab.db.runinfo import utcnow
 from torcs_lab.paths import results_dir
 
 OWNER_FILE = "run.json"  # torcs_lab.training.checkpoints.OWNER_FILE

@@ -31,7 +31,8 @@ from datetime import timedelta
 from sqlalchemy import Connection, Engine, and_, select, update
 from sqlalchemy.orm import Session
 
-from torcs_lab.db.models import Experiment, Run, new_run_uid, utcnow
+from torcs_lab.db.models import Experiment, Run, new_run_uid
+from torcs_lab.db.runinfo import utcnow
 from torcs_lab.experiments.folders import is_local, run_folder_name, runs_root
 from torcs_lab.experiments.loader import PlannedRun
 from torcs_lab.experiments.workers import default_stale_s, worker_state

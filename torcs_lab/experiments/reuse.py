@@ -18,7 +18,8 @@ from sqlalchemy import Engine, insert, select
 from sqlalchemy.orm import Session
 
 from torcs_lab.db import refresh_run_stats
-from torcs_lab.db.models import Episode, Evaluation, Experiment, Run, utcnow
+from torcs_lab.db.models import Episode, Evaluation, Experiment, Run
+from torcs_lab.db.runinfo import utcnow
 from torcs_lab.experiments.loader import PlannedRun
 
 _EPISODE_COLUMNS = [c.name for c in Episode.__table__.columns if c.name not in ("id", "run_id")]

@@ -29,7 +29,7 @@ import math
 import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, get_args
 
 from sqlalchemy import Engine
 
@@ -39,7 +39,7 @@ from torcs_lab.db.results import best_baseline_lap
 
 DRIVES_SHARE = 0.6  # 3 of 5 training tracks: the recipe's goal in issue #12
 Pick = Literal["final", "train-best"]
-PICKS: tuple[str, ...] = ("final", "train-best")
+PICKS: tuple[str, ...] = get_args(Pick)
 
 
 @dataclass

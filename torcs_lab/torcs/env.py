@@ -38,7 +38,8 @@ import numpy as np
 from gymnasium import spaces
 
 from torcs_lab.common.control import (
-    ACTION_NAMES,
+    ACTION_HIGH,
+    ACTION_LOW,
     ROBOT_HZ,
     action_layout,
     action_repeat,
@@ -103,10 +104,8 @@ OBS_BOUNDS: dict[str, tuple[float, float]] = {
 }
 """Range of each observation field (physical/protocol units)."""
 
-_ACTION_NAMES = (*ACTION_NAMES, "gear")
 # the clipping bounds of steer, accel, brake (torcs_lab.common.control), unpacked once
-(_STEER_LO, _ACCEL_LO, _BRAKE_LO), (_STEER_HI, _ACCEL_HI, _BRAKE_HI) = (
-    action_layout("separate").low, action_layout("separate").high)
+(_STEER_LO, _ACCEL_LO, _BRAKE_LO), (_STEER_HI, _ACCEL_HI, _BRAKE_HI) = ACTION_LOW, ACTION_HIGH
 _RESET_OPTIONS = ("track", "laps")
 
 
@@ -398,18 +397,13 @@ class TorcsEnv(gym.Env):
             raise ValueError(f"action {action!r}: expected numbers [{', '.join(names)}]") from e
         if len(vals) != n:
             raise ValueError(f"action has {len(vals)} values, expected {n}: [{', '.join(names)}]")
-        if self._one_pedal:
-            steer, pedal = vals[0], vals[1]
-            if not (-_INF < steer < _INF and -_INF < pedal < _INF):
-                for name, v in zip(names, vals, strict=False):
-                    if not math.isfinite(v):
-                        raise ValueError(f"action {name} = {v}: must be finite")
-            accel, brake = split_pedal(pedal)
+        if self._one_pedal:  # a NaN or infinite pedal gives a NaN or infinite accel or brake
+            steer, (accel, brake) = vals[0], split_pedal(vals[1])
         else:
             steer, accel, brake = vals[0], vals[1], vals[2]
         # chained comparisons are False for NaN: one test per value, no function calls
         if not (-_INF < steer < _INF and -_INF < accel < _INF and -_INF < brake < _INF):
-            for name, v in zip(_ACTION_NAMES, vals, strict=False):
+            for name, v in zip(names, vals, strict=False):
                 if not math.isfinite(v):
                     raise ValueError(f"action {name} = {v}: must be finite")
         steer = _STEER_LO if steer < _STEER_LO else (_STEER_HI if steer > _STEER_HI else steer)
