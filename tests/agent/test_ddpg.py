@@ -158,9 +158,12 @@ NATIVE = pytest.param("native", marks=pytest.mark.skipif(
     native.load() is None, reason=f"native update: {native.status()[1]}"))
 
 
+@pytest.mark.parametrize("penalty", [0.0, 0.5])
 @pytest.mark.parametrize("impl", [NATIVE, "python", "autograd"])
-def test_actor_step_builds_no_critic_grads_and_targets_track_softly(impl: str) -> None:
-    agent = make_agent(small_config(warmup_steps=0, tau=0.05), impl=impl)
+def test_actor_step_builds_no_critic_grads_and_targets_track_softly(impl: str,
+                                                                    penalty: float) -> None:
+    agent = make_agent(small_config(warmup_steps=0, tau=0.05, preact_penalty=penalty),
+                       impl=impl)
     if agent._fused is not None:
         agent._fused.keep_grads()  # the native update keeps weight gradients in cache only
     run(agent, StandInEnv(1), 30)
@@ -175,8 +178,10 @@ def test_actor_step_builds_no_critic_grads_and_targets_track_softly(impl: str) -
         torch.testing.assert_close(g, p_ref.grad, rtol=1e-5, atol=1e-7)
         assert p.requires_grad
     # the actor's gradient is the deterministic policy gradient through the updated critic
+    # (plus, with preact_penalty, that of the penalty on the tanh's arguments)
     critic_new = copy.deepcopy(agent.critic)
-    (-critic_new(b.obs, actor(b.obs)).mean()).backward()
+    u = actor.pre_activation(b.obs)
+    (-critic_new(b.obs, actor.bound(u)).mean() + penalty * (u * u).sum(1).mean()).backward()
     for p_ref, g in zip(actor.parameters(), grads(agent, agent.actor), strict=True):
         torch.testing.assert_close(g, p_ref.grad, rtol=1e-4, atol=1e-7)
     for old, new, online in ((actor_t, agent.actor_target, agent.actor),
@@ -191,13 +196,37 @@ def test_actor_step_builds_no_critic_grads_and_targets_track_softly(impl: str) -
 @pytest.mark.parametrize("norm", ["layer", "none"])
 def test_fused_update_matches_autograd(activation: str, norm: str, impl: str) -> None:
     cfg = small_config(activation=activation, norm=norm, actor_hidden=[32, 24, 16],
-                       critic_hidden=[32, 24, 16], weight_decay=1e-2)
+                       critic_hidden=[32, 24, 16], weight_decay=1e-2,
+                       preact_penalty=0.01 if activation == "relu" else 0.0)
     _, m_fused, _ = run(make_agent(cfg, impl=impl), StandInEnv(0), 100)
     _, m_auto, _ = run(make_agent(cfg, impl="autograd"), StandInEnv(0), 100)
     assert len(m_fused) == len(m_auto) == 61
     for a, b in zip(m_fused, m_auto, strict=True):
         for k in a:
             assert a[k] == pytest.approx(b[k], rel=2e-3, abs=1e-5), k
+
+
+@pytest.mark.parametrize("impl", [NATIVE, "python", "autograd"])
+def test_preact_penalty_pulls_a_saturated_output_back(impl: str) -> None:
+    """An output pushed deep into saturation (u ~ 12: tanh' ~ 1e-10) stays there under the
+    paper's actor loss, whose gradient cannot reach it; with the penalty it comes back."""
+    def saturated_u(penalty: float) -> tuple[float, float]:
+        agent = make_agent(small_config(warmup_steps=32, actor_lr=1e-2, preact_penalty=penalty),
+                           impl=impl)
+        with torch.no_grad():
+            agent.actor.out.bias[1] += 24.0  # u = 0.5 o for this [0, 1] output (sigmoid)
+        x = torch.from_numpy(np.random.default_rng(0).uniform(-1, 1, (64, OBS))
+                             .astype(np.float32))
+        before = agent.actor.pre_activation(x)[:, 1].mean().item()
+        _, metrics, _ = run(agent, StandInEnv(0), 400)
+        assert len(metrics) > 300
+        return before, agent.actor.pre_activation(x)[:, 1].mean().item()
+
+    before, plain = saturated_u(0.0)
+    _, penalised = saturated_u(1.0)
+    assert before > 10
+    assert plain == pytest.approx(before, abs=0.5)
+    assert penalised < before - 3
 
 
 def test_same_seed_same_actions_and_losses() -> None:

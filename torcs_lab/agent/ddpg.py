@@ -158,7 +158,8 @@ class DDPGAgent:
             self._fused = FusedDDPGUpdate(
                 self.actor, self.critic, self.actor_target, self.critic_target,
                 gamma=cfg.gamma, tau=cfg.tau, actor_lr=cfg.actor_lr, critic_lr=cfg.critic_lr,
-                weight_decay=cfg.weight_decay, activation=cfg.activation, backend=backend)
+                weight_decay=cfg.weight_decay, activation=cfg.activation, backend=backend,
+                preact_penalty=cfg.preact_penalty)
             self.actor_opt, self.critic_opt = self._fused.actor_opt, self._fused.critic_opt
         else:
             self.actor_opt = _adam(list(self.actor.parameters()), cfg.actor_lr, 0.0,
@@ -326,7 +327,10 @@ class DDPGAgent:
             # the actor ascends critic 1 only (TD3 too: the minimum is for the target)
             for p in self._critic_params:
                 p.requires_grad_(False)
-            loss_mu = -self.critic(obs, self.actor(obs)).mean()
+            u = self.actor.pre_activation(obs)
+            loss_mu = -self.critic(obs, self.actor.bound(u)).mean()
+            if cfg.preact_penalty > 0:
+                loss_mu = loss_mu + cfg.preact_penalty * (u * u).sum(dim=1).mean()
             self.actor_opt.zero_grad(set_to_none=True)
             loss_mu.backward()
             self.actor_opt.step()

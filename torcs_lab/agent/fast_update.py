@@ -184,12 +184,13 @@ class FusedDDPGUpdate:
     def __init__(self, actor: Actor, critic: Critic, actor_target: Actor,
                  critic_target: Critic, *, gamma: float, tau: float, actor_lr: float,
                  critic_lr: float, weight_decay: float, activation: str,
-                 backend: str = "auto") -> None:
+                 backend: str = "auto", preact_penalty: float = 0.0) -> None:
         if any(isinstance(m, nn.modules.batchnorm._BatchNorm) for m in actor.modules()):
             raise ValueError("the fused update handles norm = 'layer' or 'none', not 'batch'")
         if backend not in ("auto", "native", "python"):
             raise ValueError(f"backend = {backend!r}; allowed: auto, native, python")
         self.gamma, self.tau, self.act = float(gamma), float(tau), activation
+        self.preact_penalty = float(preact_penalty)  # AgentConfig.preact_penalty
         self.actor, self.critic = actor, critic
         self.actor_target, self.critic_target = actor_target, critic_target
         # the native backend keeps the flat state in 2 MiB-aligned blocks advised for
@@ -215,6 +216,8 @@ class FusedDDPGUpdate:
         self._rest = {id(m): self._critic_rest(m) for m in (critic, critic_target)}
         self._native = self._make_native(backend)
         self.backend = "native" if self._native is not None else "python"
+        if self._native is not None and self.preact_penalty > 0:
+            self._native.set_preact_penalty(self.preact_penalty)  # type: ignore[attr-defined]
 
     def _make_native(self, backend: str) -> object | None:
         """The C++ update over the same buffers, or None (``python``; CUDA; not built)."""
@@ -272,7 +275,7 @@ class FusedDDPGUpdate:
     def actor_forward(self, actor: Actor, s: torch.Tensor, keep: bool
                       ) -> tuple[torch.Tensor, list[tuple], torch.Tensor]:
         """mu(s); with ``keep`` also what the backward needs: per layer (input, z, ln stats,
-        output) and tanh(k*o)."""
+        output), then (last hidden output, u = k*o), and tanh(u)."""
         saved: list[tuple] = []
         h = s
         for layer in self._layers[id(actor)]:
@@ -287,10 +290,11 @@ class FusedDDPGUpdate:
                 saved.append((h, z, mean, rstd, out))
             h = out
         o = torch.addmm(actor.out.bias, h, actor.out.weight.t())
-        t = torch.tanh(o * actor.out_k)
+        u = o * actor.out_k
+        t = torch.tanh(u)
         a = torch.addcmul(actor.out_offset, t, actor.out_scale)
         if keep:
-            saved.append((h,))
+            saved.append((h, u))
         return a, saved, t
 
     def critic_forward(self, critic: Critic, s: torch.Tensor, a: torch.Tensor
@@ -328,7 +332,9 @@ class FusedDDPGUpdate:
     def _actor_backward(self, g_a: torch.Tensor, saved: list[tuple], t: torch.Tensor) -> None:
         actor, grads = self.actor, self._ag
         g = _aten.tanh_backward(g_a * self._out_gain, t)  # through tanh(k o) * scale
-        (h_last,) = saved[-1]
+        h_last, u = saved[-1]
+        if self.preact_penalty > 0:  # d(p * mean_b sum_j u^2)/do = 2 p u k / B
+            g = g + u * actor.out_k * (2.0 * self.preact_penalty / u.shape[0])
         torch.mm(g.t(), h_last, out=grads[id(actor.out.weight)])
         torch.sum(g, 0, out=grads[id(actor.out.bias)])
         g = torch.mm(g, actor.out.weight)
@@ -419,4 +425,8 @@ class FusedDDPGUpdate:
         g_a = torch.mm(g_z2, critic.l2.weight[:, self.h1:])
         self._actor_backward(g_a, saved, t)
         self.actor_opt.step()  # also moves the target actor
-        return torch.stack((torch.mean(diff * diff), -q_mu.mean(), q.mean()))
+        loss_mu = -q_mu.mean()
+        if self.preact_penalty > 0:
+            u = saved[-1][1]
+            loss_mu = loss_mu + self.preact_penalty * (u * u).sum(dim=1).mean()
+        return torch.stack((torch.mean(diff * diff), loss_mu, q.mean()))

@@ -98,8 +98,16 @@ class Actor(nn.Module):
         self.register_buffer("out_scale", scale)
         self.register_buffer("out_offset", offset)
 
+    def pre_activation(self, obs: torch.Tensor) -> torch.Tensor:
+        """u, the argument of the bounded outputs' tanh (what ``preact_penalty`` keeps small)."""
+        return self.out(self.body(obs)) * self.out_k
+
+    def bound(self, u: torch.Tensor) -> torch.Tensor:
+        """The action of pre-activation ``u``."""
+        return torch.tanh(u) * self.out_scale + self.out_offset
+
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.out(self.body(obs)) * self.out_k) * self.out_scale + self.out_offset
+        return self.bound(self.pre_activation(obs))
 
 
 class Critic(nn.Module):

@@ -289,6 +289,15 @@ class AgentConfig(_Strict):
     target averages Q over a small neighbourhood of the action instead of trusting a
     narrow peak of the critic. Both are in the env's action units, per action dim, like
     the exploration noise (TORCS: steer in +-1, accel and brake in [0, 1]).
+
+    ``preact_penalty``: beyond the paper, off by default. The actor's loss gets
+    ``preact_penalty * mean over the batch of sum_j u_j^2``, u the pre-activations of its
+    bounded outputs (the argument of tanh). Without it an output can drift deep into
+    saturation (u ~ 10-40: tanh' ~ 1e-8), where dQ/da no longer reaches the actor and that
+    action is frozen for good (measured: the pedal of the beyond runs that never learned to
+    brake). The penalty's gradient, 2 * preact_penalty * u per row, pulls u back to where
+    the critic's gradient flows; rlkit calls it ``policy_pre_activation_weight``. Its size is
+    relative to dQ/da, i.e. to the reward's scale.
     """
 
     gamma: Annotated[float, Field(ge=0, le=1)] = 0.99
@@ -310,9 +319,10 @@ class AgentConfig(_Strict):
     policy_delay: Annotated[int, Field(ge=1)] = 1
     target_noise: Annotated[float, Field(ge=0)] = 0.0
     target_noise_clip: Annotated[float, Field(ge=0)] = 0.5
+    preact_penalty: Annotated[float, Field(ge=0)] = 0.0
 
     _added_fields = frozenset({"twin_critics", "policy_delay", "target_noise",
-                               "target_noise_clip"})
+                               "target_noise_clip", "preact_penalty"})
 
     @property
     def td3(self) -> bool:

@@ -630,11 +630,11 @@ class Update {
       gq_[b] = g;
     }
     critic_backward(s, false, cc);
-    actor_backward(s, ca);
+    const double pen_sum = actor_backward(s, ca);
 
     float* out = losses_.data_ptr<float>();
     out[0] = static_cast<float>(l_q / B);
-    out[1] = static_cast<float>(-qmu_sum / B);
+    out[1] = static_cast<float>(-qmu_sum / B + pen_ * pen_sum / B);
     out[2] = static_cast<float>(q_sum / B);
     return losses_;
   }
@@ -699,6 +699,12 @@ class Update {
   // Also write the weight gradients into the flat gradient buffers (tests compare them; the
   // update itself keeps them in a cache-sized block).
   void set_keep_grads(bool on) { keep_grads_ = on; }
+
+  // AgentConfig.preact_penalty (0: the paper's actor loss)
+  void set_preact_penalty(double p) {
+    TORCH_CHECK(p >= 0.0, "preact_penalty ", p, " must be >= 0");
+    pen_ = static_cast<float>(p);
+  }
 
   // Record the products of the following steps (for the floor and its test).
   void set_recording(bool on) {
@@ -1012,18 +1018,28 @@ class Update {
   }
 
   // From dL/da (ga_) through the output head and the actor (buffers oa_); Adam + target per
-  // layer.
-  void actor_backward(const float* s, const AdamCoef& c) {
+  // layer. With the pre-activation penalty p (AgentConfig.preact_penalty) the loss has
+  // p * mean_b sum_j u^2 more, u = k (o + bias): 2 p u k / B more at the head's output.
+  // Returns sum_b sum_j u^2 (0 without the penalty).
+  double actor_backward(const float* s, const AdamCoef& c) {
     const int64_t B = batch_;
     Net& n = an_;
     const size_t L = al_.size();
+    const Lin& o = aout_;
+    const float* k = k_.data_ptr<float>();
+    const float pen_2_b = 2.0f * pen_ / static_cast<float>(B);
+    double pen_sum = 0.0;
     for (int64_t b = 0; b < B; ++b)
       for (int64_t j = 0; j < adim_; ++j) {
         const int64_t i = b * adim_ + j;
         const float t = oa_.tanh[i];
         go_[i] = (ga_[i] * gain_[j]) * (1.0f - t * t);
+        if (pen_ > 0.0f) {  // the head's parameters are unchanged until its Adam step below
+          const float u = (oa_.o[i] + n.P[o.b + j]) * k[j];
+          go_[i] += pen_2_b * u * k[j];
+          pen_sum += static_cast<double>(u) * u;
+        }
       }
-    const Lin& o = aout_;
     const int64_t hl = o.in;
     float* gcur = g1_;
     float* gnext = g2_;
@@ -1044,6 +1060,7 @@ class Update {
       wgrad_adam(n, l, gcur, in, l.in, c);
       std::swap(gcur, gnext);
     }
+    return pen_sum;
   }
 
   // RAII switch of the product log to this object's list
@@ -1090,6 +1107,7 @@ class Update {
         *go_ = nullptr, *scratch_ = nullptr;
   int64_t scratch_threads_ = 0;
   bool keep_grads_ = false;
+  float pen_ = 0.0f;  // AgentConfig.preact_penalty
   bool recording_ = false;
   std::vector<Product> log_;
 };
@@ -1189,6 +1207,7 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
       .def("step_recorded", &Update::step_recorded)
       .def("set_recording", &Update::set_recording)
       .def("set_keep_grads", &Update::set_keep_grads)
+      .def("set_preact_penalty", &Update::set_preact_penalty)
       .def("products", &Update::products);
   m.def("time_gemm", &time_gemm, py::arg("ta"), py::arg("tb"), py::arg("m"), py::arg("n"),
         py::arg("k"), py::arg("lda"), py::arg("ldb"), py::arg("ldc"), py::arg("beta") = 0.0,
