@@ -19,7 +19,13 @@ run --variant unscaled-one-pedal --seeds 0,1,2
 run --variant no-early-end --seeds 1,2
 torcs-lab run beyond --variant unscaled-one-pedal --seeds 2 --workers 1 --db "$DB"   # 300k steps
 torcs-lab run beyond --variant one-pedal-demo --seeds 0 --workers 1 --db "$DB"       # 300k steps
-# still to run: seeds 0-1 at 300k; seeds 1-2 of no-low-rate, crash-cost, td3, brake-noise
+# 2026-12-16 evening (AMD EPYC Zen 1, runs 27-34), all at 300k steps, two at a time
+torcs-lab run beyond --variant unscaled-one-pedal-full-replay --seeds 0,1 --workers 2 --db "$DB"
+torcs-lab run beyond --variant unscaled-one-pedal-preact --seeds 0,1 --workers 2 --db "$DB"
+torcs-lab run beyond --variant unscaled-one-pedal-preact --seeds 2 --workers 1 --db "$DB"
+torcs-lab run beyond --variant unscaled-one-pedal-full-replay --seeds 2 --workers 1 --db "$DB"
+torcs-lab run beyond --variant unscaled-one-pedal --seeds 0,1 --workers 2 --db "$DB"
+# still to run: seeds 1-2 of no-low-rate, crash-cost, td3, brake-noise; every other row at 300k
 torcs-lab baseline --driver berniw,inferno --laps 2 --db "$DB" \
   --tracks g-track-1,forza,aalborg,alpine-1,wheel-1,g-track-2,e-track-3,ruudskogen,street-1
 torcs-lab report --experiment beyond --db "$DB" --out-dir results/beyond
@@ -29,9 +35,22 @@ torcs-lab scorecard beyond --pick train-best --db "$DB"
 # database (a fresh database numbers them as this script runs them)
 for spec in run1:recipe-s0 run5:recipe-s1 run7:recipe-s2 run4:td3-s0 run6:brake-noise-s0 \
             run3:crash-cost-s0 run8:no-reward-scale-s0 run11:one-pedal-lift-s0 \
-            run12:one-pedal-lift-s1 run13:no-reward-scale-s1 run14:no-low-rate-s0; do
+            run12:one-pedal-lift-s1 run13:no-reward-scale-s1 run14:no-low-rate-s0 \
+            run21:one-pedal-lift-s2; do
   torcs-lab export-agent "${spec%%:*}" --checkpoint latest --db "$DB" \
     -o "results/beyond/${spec##*:}.agent.pt"
 done
 # runs 15 on (trained with the eval-best checkpoint): the agent at the evaluation that
 # drove the training tracks best, as `scorecard --pick train-best` scores it
+for spec in run16:one-pedal-demo-s0 run22:unscaled-one-pedal-s2 run23:no-early-end-s2 \
+            run25:unscaled-one-pedal-300k-s2 run33:unscaled-one-pedal-300k-s0 \
+            run34:unscaled-one-pedal-300k-s1; do
+  torcs-lab export-agent "${spec%%:*}" --checkpoint eval-best --db "$DB" \
+    -o "results/beyond/${spec##*:}.agent.pt"
+done
+# the agents on the 11 installed road tracks that no config names
+UNNAMED=alpine-2,brondehach,corkscrew,e-track-1,e-track-2,e-track-4,e-track-6,eroad,g-track-3,ole-road-1,wheel-2
+for a in one-pedal-demo-s0 unscaled-one-pedal-s2 unscaled-one-pedal-300k-s2; do
+  torcs-lab drive --agent "results/beyond/$a.agent.pt" --track "$UNNAMED" --json --db "$DB" \
+    > "results/beyond/$a-unnamed-road-tracks.jsonl"
+done
