@@ -11,7 +11,7 @@ from torcs_lab import db
 from torcs_lab.experiments.loader import load_experiments
 from torcs_lab.experiments.queue import queue_runs
 from torcs_lab.experiments.runner import run_worker
-from torcs_lab.plots.figures import figure_data, write_figure
+from torcs_lab.plots.figures import figure_data, legend_layout, write_figure
 from torcs_lab.plots.report import figure_for
 from torcs_lab.plots.summary import sparkline
 
@@ -124,3 +124,14 @@ def test_sparkline() -> None:
     assert sparkline([0, 1, 2, 3, 4, 5, 6, 7]) == "▁▂▃▄▅▆▇█"
     assert len(sparkline(list(range(1000)), width=40)) == 40
     assert sparkline([]) == ""
+
+
+def test_a_long_legend_goes_in_two_columns_and_the_figure_grows() -> None:
+    """Fourteen ~60-character variant labels in one bottom row ran off both edges of the
+    beyond figure; past four labels the legend has two columns and rows of height."""
+    assert legend_layout(1) == (None, 0.0)
+    assert legend_layout(4) == (None, 0.0)
+    columns, extra = legend_layout(14)
+    assert columns == 2
+    assert extra == pytest.approx(7 * 0.22)
+    assert legend_layout(15)[1] > extra

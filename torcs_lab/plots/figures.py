@@ -218,6 +218,7 @@ def draw(fd: FigureData):  # type: ignore[no-untyped-def]
     for df in (raw, summ):
         df["label"] = pd.Categorical(df["label"], categories=label_order)
     xlab = "training steps" if fd.x == "steps" else "episodes"
+    columns, extra = legend_layout(len(label_order))
     plot = (
         p9.ggplot()
         + p9.geom_line(raw, p9.aes("x", "ret", color="label", group="run"), alpha=0.18, size=0.3)
@@ -232,10 +233,13 @@ def draw(fd: FigureData):  # type: ignore[no-untyped-def]
         + p9.theme_bw()
         + p9.theme(
             legend_position="bottom",
-            figure_size=(8, 7 if fd.stacked else 4.5),
+            figure_size=(8, (7 if fd.stacked else 4.5) + extra),
             plot_caption=p9.element_text(size=7, ha="left"),
         )
     )
+    if columns is not None:
+        plot += p9.guides(color=p9.guide_legend(ncol=columns),
+                          fill=p9.guide_legend(ncol=columns))
     if raw["seed"].nunique() > 1 and not summ.empty:
         plot += p9.geom_ribbon(summ, p9.aes("x", ymin="lo", ymax="hi", fill="label"), alpha=0.2)
         plot += p9.geom_line(summ, p9.aes("x", "mean", color="label"), size=0.8)
@@ -245,6 +249,15 @@ def draw(fd: FigureData):  # type: ignore[no-untyped-def]
         plot += p9.facet_wrap("~label", ncol=1, scales="free_y")
         plot += p9.theme(legend_position="none")
     return plot
+
+
+def legend_layout(n_labels: int) -> tuple[int | None, float]:
+    """(columns, extra inches of figure height) of a bottom legend with ``n_labels`` entries:
+    variant labels run to ~60 characters, so more than four side by side overflow the
+    8-inch figure and are cut off at both edges; past four they go in two columns."""
+    if n_labels <= 4:
+        return None, 0.0
+    return 2, 0.22 * -(-n_labels // 2)
 
 
 def figures_dir() -> Path:
@@ -275,8 +288,10 @@ def write_figure(fd: FigureData, stem: str, out_dir: Path | None = None,
         import plotnine as p9
         from plotnine.composition import Stack
 
-        # the composition takes its size from its plots' themes: room for both panels
-        height = (7 if fd.stacked else 4.5) + 3.6
+        # one legend, under the lower panel (same labels and colours); the composition takes
+        # its size from its plots' themes: room for both panels and that legend
+        plot += p9.theme(legend_position="none")
+        height = (7 if fd.stacked else 4.5) + 3.6 + legend_layout(len(label_order(fd)))[1]
         plot = Stack([plot, below]) & p9.theme(figure_size=(8, height))  # type: ignore[list-item]
     paths = [out_dir / f"{stem}.png", out_dir / f"{stem}.pdf"]
     with warnings.catch_warnings():

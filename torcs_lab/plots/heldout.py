@@ -18,6 +18,7 @@ import pandas as pd
 from sqlalchemy import Engine
 
 from torcs_lab.db import evaluations_frame, list_runs
+from torcs_lab.plots.figures import legend_layout
 
 DISTANCE = "m before leaving the road (mean over held-out tracks)"
 LAPPED = "held-out tracks lapped"
@@ -91,4 +92,8 @@ def draw_heldout(data: pd.DataFrame, label_order: list[str]):  # type: ignore[no
                        plot_title=p9.element_text(size=9)))
     if summ["n_seeds"].max() > 1:
         plot += p9.geom_ribbon(p9.aes(ymin="lo", ymax="hi"), alpha=0.15, color="none")
+    columns, extra = legend_layout(len(label_order))
+    if columns is not None:
+        plot += p9.guides(color=p9.guide_legend(ncol=columns), fill=p9.guide_legend(ncol=columns))
+        plot += p9.theme(figure_size=(8, 3.4 + extra))
     return plot
