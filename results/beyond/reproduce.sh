@@ -2,7 +2,7 @@
 # The beyond-the-paper runs of results/beyond/torcs-lab.db, at 150,000 steps per run (half
 # of experiments.toml's 300,000; --steps scales the evaluation interval with it), one or
 # two at a time on a 2-core machine: 2026-12-15 (Intel Xeon) runs 1-8, 2026-12-16 (AMD EPYC
-# Zen 1) runs 9-38 (25-34 at the full 300,000). Then the yardstick, the figure, the tables
+# Zen 1) runs 9-40 (25-34 at the full 300,000). Then the yardstick, the figure, the tables
 # and the agents.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -27,7 +27,8 @@ torcs-lab run beyond --variant unscaled-one-pedal-preact --seeds 2 --workers 1 -
 torcs-lab run beyond --variant unscaled-one-pedal-full-replay --seeds 2 --workers 1 --db "$DB"
 torcs-lab run beyond --variant unscaled-one-pedal --seeds 0,1 --workers 2 --db "$DB"
 run --variant crash-cost --variant brake-noise --seeds 1,2   # runs 35-38, 150k
-# still to run: seeds 1-2 of no-low-rate and td3; every other row at 300k
+run --variant no-low-rate --seeds 1,2                        # runs 39-40, 150k
+# still to run: seeds 1-2 of td3; every other row at 300k
 torcs-lab baseline --driver berniw,inferno --laps 2 --db "$DB" \
   --tracks g-track-1,forza,aalborg,alpine-1,wheel-1,g-track-2,e-track-3,ruudskogen,street-1
 torcs-lab report --experiment beyond --db "$DB" --out-dir results/beyond
