@@ -79,6 +79,7 @@ def draw_heldout(data: pd.DataFrame, label_order: list[str]):  # type: ignore[no
     for df in (summ, data):
         df["label"] = pd.Categorical(df["label"], categories=label_order)
         df["metric"] = pd.Categorical(df["metric"], categories=[DISTANCE, LAPPED])
+    columns, extra = legend_layout(len(label_order))
     plot = (p9.ggplot(summ, p9.aes("step", "mean", color="label", fill="label"))
             + p9.geom_point(data, p9.aes("step", "value", color="label"), alpha=0.35,
                             size=1.2, inherit_aes=False)
@@ -88,12 +89,10 @@ def draw_heldout(data: pd.DataFrame, label_order: list[str]):  # type: ignore[no
                       title="Held-out tracks, periodic evaluation (mean over seeds, "
                             "min-max band; dots: seeds)")
             + p9.theme_bw()
-            + p9.theme(legend_position="bottom", figure_size=(8, 3.4),
+            + p9.theme(legend_position="bottom", figure_size=(8, 3.4 + extra),
                        plot_title=p9.element_text(size=9)))
     if summ["n_seeds"].max() > 1:
         plot += p9.geom_ribbon(p9.aes(ymin="lo", ymax="hi"), alpha=0.15, color="none")
-    columns, extra = legend_layout(len(label_order))
     if columns is not None:
         plot += p9.guides(color=p9.guide_legend(ncol=columns), fill=p9.guide_legend(ncol=columns))
-        plot += p9.theme(figure_size=(8, 3.4 + extra))
     return plot
