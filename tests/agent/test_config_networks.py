@@ -215,3 +215,26 @@ def test_action_layouts() -> None:
     assert split_pedal(0.0) == (0.0, 0.0)
     with pytest.raises(ValueError, match="allowed: separate, one"):
         action_layout("both")
+
+
+def test_steer_scale_is_full_up_to_the_speed_then_falls_with_its_square() -> None:
+    from torcs_lab.common.control import steer_scale
+
+    assert steer_scale(250.0, None) == 1.0
+    assert steer_scale(40.0, 60.0) == 1.0 and steer_scale(-60.0, 60.0) == 1.0
+    assert steer_scale(120.0, 60.0) == pytest.approx(0.25)
+    assert steer_scale(-180.0, 60.0) == pytest.approx(1 / 9)  # reversing: by the magnitude
+
+
+@pytest.mark.parametrize("data,digest", HASHES_BEFORE_TD3)
+def test_n_step_and_steering_limit_at_their_defaults_keep_the_config_hash(data: dict,
+                                                                          digest: str) -> None:
+    agent = data.get("agent", {})
+    same = RunConfig.model_validate({**data, "full_lock_kmh": None,
+                                     "agent": {**agent, "n_step": 1}})
+    assert same.config_hash() == digest
+    for changed in ({**data, "full_lock_kmh": 60.0}, {**data, "agent": {**agent, "n_step": 3}}):
+        assert RunConfig.model_validate(changed).config_hash() != digest
+    for bad in ({"full_lock_kmh": 0}, {"agent": {"n_step": 0}}):
+        with pytest.raises(ValueError):
+            RunConfig.model_validate(bad)

@@ -158,6 +158,66 @@ NATIVE = pytest.param("native", marks=pytest.mark.skipif(
     native.load() is None, reason=f"native update: {native.status()[1]}"))
 
 
+def _n_step_episode(agent: DDPGAgent, steps: int, end: str) -> list[float]:
+    """``steps`` transitions whose obs is the step index (next obs: index + 1), the last
+    one ``end`` (``terminated`` or ``truncated``); returns the rewards."""
+    rewards = [float(2 ** t) for t in range(steps)]
+    agent.episode_start()
+    for t, r in enumerate(rewards):
+        last = t == steps - 1
+        agent.observe(np.full(OBS, t, np.float32), np.zeros(3), r,
+                      np.full(OBS, t + 1, np.float32), terminated=last and end == "terminated",
+                      truncated=last and end == "truncated")
+    return rewards
+
+
+@pytest.mark.parametrize("end", ["terminated", "truncated"])
+def test_n_step_rows_carry_n_discounted_rewards_and_the_state_n_steps_on(end: str) -> None:
+    agent = make_agent(small_config(n_step=3, gamma=0.5))
+    r = _n_step_episode(agent, 6, end)
+    buf = agent.buffer
+    stored = [(int(buf._np["obs"][i, 0]), float(buf._np["reward"][i, 0]),
+               int(buf._np["next_obs"][i, 0]), bool(buf._np["terminated"][i, 0]))
+              for i in range(len(buf))]
+    full = [(t, r[t] + 0.5 * r[t + 1] + 0.25 * r[t + 2], t + 3, False) for t in range(4)]
+    if end == "terminated":  # the last rows: the rewards up to the end, no bootstrap
+        full[3] = (3, full[3][1], 6, True)
+        full += [(4, r[4] + 0.5 * r[5], 6, True), (5, r[5], 6, True)]
+    # truncated: rows 4 and 5 (fewer than 3 rewards before the cut) are dropped
+    assert stored == full
+    assert agent.total_steps == 6
+    assert agent.bootstrap_gamma == pytest.approx(0.125)
+
+
+def test_n_step_forgets_an_episode_cut_without_an_end() -> None:
+    agent = make_agent(small_config(n_step=4))
+    for _t in range(2):  # lost to a simulator error: never terminated nor truncated
+        agent.observe(np.full(OBS, 9, np.float32), np.zeros(3), 1.0,
+                      np.full(OBS, 9, np.float32), False, False)
+    _n_step_episode(agent, 5, "truncated")
+    assert len(agent.buffer) == 2
+    assert sorted(agent.buffer._np["obs"][:2, 0].tolist()) == [0.0, 1.0]
+
+
+@pytest.mark.parametrize("impl", [NATIVE, "python", "autograd"])
+def test_n_step_target_bootstraps_with_gamma_to_the_n(impl: str) -> None:
+    agent = make_agent(small_config(warmup_steps=0, gamma=0.9, n_step=2), impl=impl)
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        agent.observe(rng.standard_normal(OBS).astype(np.float32), rng.random(3), rng.random(),
+                      rng.standard_normal(OBS).astype(np.float32), False, False)
+    with torch.no_grad():
+        for net in (agent.critic, agent.critic_target):
+            net.out.bias.fill_(5.0)
+    b, actor, critic, actor_t, critic_t = _batch_and_pre_update_nets(agent)
+    with torch.no_grad():
+        y = b.reward + 0.81 * critic_t(b.next_obs, actor_t(b.next_obs))
+        expected = torch.mean((critic(b.obs, b.action) - y) ** 2).item()
+    m = agent.update()
+    assert m is not None
+    assert m["critic_loss"] == pytest.approx(expected, rel=1e-5)
+
+
 @pytest.mark.parametrize("penalty", [0.0, 0.5])
 @pytest.mark.parametrize("impl", [NATIVE, "python", "autograd"])
 def test_actor_step_builds_no_critic_grads_and_targets_track_softly(impl: str,

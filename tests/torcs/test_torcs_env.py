@@ -356,6 +356,33 @@ def test_one_pedal_is_the_throttle_above_zero_and_the_brake_below() -> None:
         two.close()
 
 
+def test_full_lock_kmh_is_the_steer_scaled_by_the_speed() -> None:
+    """A limited env driving steer s is an unlimited one driving s * steer_scale(speed),
+    the speed read off the observation the action answers (the simulator is deterministic)."""
+    from torcs_lab.common.control import steer_scale
+
+    plan = [[0.0, 1.0, 0.0]] * 100 + [[1.0, 0.5, 0.0]] * 30 + [[-0.6, 0.3, 0.0]] * 20
+    limited, plain = TorcsEnv("g-track-1", full_lock_kmh=25.0), TorcsEnv("g-track-1")
+    try:
+        assert limited.full_lock_kmh == 25.0
+        got, want = [], []
+        for env, scaled in ((limited, False), (plain, True)):
+            obs, _ = env.reset()
+            out = got if env is limited else want
+            for steer, accel, brake in plan:
+                if scaled:
+                    steer *= steer_scale(float(obs["speedX"][0]), 25.0)
+                obs, *_ = env.step([steer, accel, brake])
+                out.append((float(obs["angle"][0]), float(obs["trackPos"][0]),
+                            float(obs["speedX"][0])))
+    finally:
+        limited.close()
+        plain.close()
+    assert got == want
+    assert max(s for *_, s in got[100:]) > 40  # fast enough for the limit to bite
+    assert abs(got[129][1] - got[99][1]) > 0  # and it steered
+
+
 def test_bad_constructor_arguments() -> None:
     with pytest.raises(tracks.UnknownTrackError, match="installed tracks: .*g-track-1"):
         TorcsEnv("no-such-track")
@@ -374,6 +401,9 @@ def test_bad_constructor_arguments() -> None:
             TorcsEnv(server=s)
     with pytest.raises(ValueError, match="pedals = 'both'; allowed: separate, one"):
         TorcsEnv(pedals="both")
+    for v in (0, -10.0, math.nan, "60"):
+        with pytest.raises(ValueError, match="full_lock_kmh"):
+            TorcsEnv(full_lock_kmh=v)
 
 
 def test_bad_reset_options_and_car() -> None:

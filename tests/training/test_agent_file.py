@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from torcs_lab.common.config import RunConfig
+from torcs_lab.common.control import steer_scale
 from torcs_lab.training import checkpoints as ckpt
 from torcs_lab.training.agent_file import AgentFileError, drive_agent, export_agent, load_driver
 from torcs_lab.training.context import LocalRunContext
@@ -81,17 +82,20 @@ def test_one_pedal_agent_trains_exports_and_drives(torcs_robot: None, tmp_path: 
 
     cfg = RunConfig.model_validate({
         "tracks": ["g-track-1"], "steps": 200, "seed": 2, "pedals": "one", "control_hz": 10,
+        "full_lock_kmh": 20.0,
         "episode": {"max_steps": 100},
-        "agent": {"warmup_steps": 50, "batch_size": 16, "buffer_size": 1000,
+        "agent": {"warmup_steps": 50, "batch_size": 16, "buffer_size": 1000, "n_step": 3,
                   "noise": {"theta": [0.6, 0.15], "mu": [0.0, 0.3], "sigma": [0.3, 0.15]}}})
     DDPGTrainer(device="cpu").train(cfg, LocalRunContext(checkpoint_dir=tmp_path / "run"))
     checkpoint = ckpt.agent_path(tmp_path / "run", ckpt.LATEST)
     agent = DDPGAgent.load(checkpoint)
     assert agent.action_dim == 2 and agent.output_activations == ["tanh", "tanh"]
     assert agent.buffer.size > 0 and agent.buffer.action_dim == 2
+    assert agent.config.n_step == 3 and agent.buffer.size <= agent.total_steps
     out = export_agent(checkpoint, cfg, tmp_path / "pedal.agent.pt", source="one pedal")
     driver = load_driver(out)
     assert driver.meta.pedals == "one" and driver.act(np.zeros(driver.builder.dim)).shape == (2,)
+    assert driver.meta.full_lock_kmh == 20.0
     assert load_driver(checkpoint, cfg).meta.pedals == "one"
     report = drive_agent(driver, "g-track-1", 1)  # 200 steps: it barely moves, or stalls
     assert report.end in ("laps_done", "off_road", "turned", "stalled", "time_cap", "race_end")
@@ -99,3 +103,6 @@ def test_one_pedal_agent_trains_exports_and_drives(torcs_robot: None, tmp_path: 
     frame = agent_file_lap(out, "g-track-1", 1).telemetry
     assert len(frame) > 0 and ((frame["accel"] > 0) & (frame["brake"] > 0)).sum() == 0
     assert frame["accel"].between(0, 1).all() and frame["brake"].between(0, 1).all()
+    # and the steer the car got, within the speed's share of the lock
+    limit = frame["speed_kmh"].map(lambda v: steer_scale(v, 20.0))
+    assert (frame["steer"].abs() <= limit + 2e-3).all()  # (stored to 1e-4, speeds to 1e-2)

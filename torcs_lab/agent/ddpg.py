@@ -7,7 +7,9 @@ One ``update()`` is, on a uniform replay minibatch:
     L_mu   = -mean(Q(s, mu(s)))   (deterministic policy gradient)    -> Adam step on mu
     theta' = theta' + tau * (theta - theta')  for both target nets
 
-A time-limit truncation still bootstraps (only ``terminated`` zeroes the next value). The
+A time-limit truncation still bootstraps (only ``terminated`` zeroes the next value). With
+``AgentConfig.n_step`` = n > 1, ``r`` is the discounted sum of n rewards, ``s'`` the state n
+steps on and ``gamma`` is ``gamma ** n`` (``observe`` assembles those rows). The
 critic's parameters have ``requires_grad`` off during the actor step, so autograd only
 propagates dQ/da through the critic and builds no critic weight gradients there.
 
@@ -26,6 +28,7 @@ import contextlib
 import copy
 import os
 import random
+from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -117,6 +120,10 @@ class DDPGAgent:
         # TD3's options exist in the autograd update only: they override any requested one
         self.update_impl = "autograd" if cfg.norm == "batch" or update_impl == "autograd" \
             or cfg.td3 else "fused"
+        # the TD target's discount of Q(s'): s' is n_step steps on
+        self.bootstrap_gamma = float(cfg.gamma) ** int(cfg.n_step)
+        # this episode's last n_step (obs, action, reward) not yet stored (n_step > 1)
+        self._pending: deque[tuple[np.ndarray, np.ndarray, float]] = deque()
 
         self._np_rng = np.random.default_rng(self.seed)
         self._gen = torch.Generator().manual_seed(self.seed)
@@ -157,7 +164,8 @@ class DDPGAgent:
         if self.update_impl == "fused":
             self._fused = FusedDDPGUpdate(
                 self.actor, self.critic, self.actor_target, self.critic_target,
-                gamma=cfg.gamma, tau=cfg.tau, actor_lr=cfg.actor_lr, critic_lr=cfg.critic_lr,
+                gamma=self.bootstrap_gamma, tau=cfg.tau, actor_lr=cfg.actor_lr,
+                critic_lr=cfg.critic_lr,
                 weight_decay=cfg.weight_decay, activation=cfg.activation, backend=backend,
                 preact_penalty=cfg.preact_penalty)
             self.actor_opt, self.critic_opt = self._fused.actor_opt, self._fused.critic_opt
@@ -251,7 +259,10 @@ class DDPGAgent:
         return np.clip(a, self.action_low, self.action_high).astype(np.float32, copy=False)
 
     def episode_start(self) -> None:
-        """Call at the start of every episode: resets OU state, resamples parameter noise."""
+        """Call at the start of every episode: resets OU state, resamples parameter noise
+        (and forgets an n-step tail of an episode that ended without ``observe`` saying so,
+        e.g. lost to a simulator error)."""
+        self._pending.clear()
         if self.noise is not None:
             self.noise.reset()
         if self.param_noise is not None:
@@ -261,11 +272,37 @@ class DDPGAgent:
 
     def observe(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray,
                 terminated: bool, truncated: bool) -> None:
-        """Store one transition (the action is clipped to the bounds) and count the step."""
+        """Store one transition (the action is clipped to the bounds) and count the step.
+
+        With ``n_step`` = n > 1 the row of step t is stored at step t + n - 1 (or at the
+        episode's end), with the discounted sum of its n rewards and the state n steps on
+        (see ``AgentConfig.n_step`` for the episode's last rows)."""
         a = np.clip(np.asarray(action, dtype=np.float32).reshape(-1), self.action_low,
                     self.action_high)
-        self.buffer.add(obs, a, float(reward), next_obs, bool(terminated), bool(truncated))
         self.total_steps += 1
+        n = self.config.n_step
+        if n == 1:
+            self.buffer.add(obs, a, float(reward), next_obs, bool(terminated), bool(truncated))
+            return
+        pending = self._pending
+        pending.append((np.array(obs, dtype=np.float32), a, float(reward)))
+        if terminated:  # nothing to bootstrap from: every pending row ends here
+            while pending:
+                self._store_pending(next_obs, terminated=True, truncated=False)
+        elif len(pending) == n:
+            self._store_pending(next_obs, terminated=False, truncated=bool(truncated))
+        if truncated:
+            pending.clear()  # rows with fewer than n rewards would need gamma ** k
+
+    def _store_pending(self, next_obs: np.ndarray, *, terminated: bool,
+                       truncated: bool) -> None:
+        """Store the oldest pending row with the discounted sum of the rewards after it."""
+        gamma = self.config.gamma
+        ret = 0.0
+        for _o, _a, r in reversed(self._pending):
+            ret = r + gamma * ret
+        o, a, _r = self._pending.popleft()
+        self.buffer.add(o, a, ret, next_obs, terminated, truncated)
 
     # ------------------------------------------------------------------ learning
 
@@ -368,7 +405,7 @@ class DDPGAgent:
             # clipped double Q: the smaller estimate, against the overestimation that the
             # actor's maximisation feeds back into a single critic's own target
             q_next = torch.min(q_next, self.critic2_target(next_obs, next_action))
-        return torch.addcmul(reward, 1.0 - terminated, q_next, value=cfg.gamma)
+        return torch.addcmul(reward, 1.0 - terminated, q_next, value=self.bootstrap_gamma)
 
     @torch.no_grad()
     def _sync_bn_stats(self) -> None:
@@ -518,6 +555,7 @@ class DDPGAgent:
         """Return to the state of ``snapshot``: what was learnt, sampled and stored since
         is undone (only valid for at most the ``rows_ahead`` steps it was taken for)."""
         self.load_state_dict(snap["state"])
+        self._pending.clear()  # snapshots are taken at episode starts, where none is pending
         buf = self.buffer
         for k, rows in snap["replay_rows"].items():
             buf._np[k][snap["replay_idx"]] = rows

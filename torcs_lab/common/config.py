@@ -298,6 +298,15 @@ class AgentConfig(_Strict):
     brake). The penalty's gradient, 2 * preact_penalty * u per row, pulls u back to where
     the critic's gradient flows; rlkit calls it ``policy_pre_activation_weight``. Its size is
     relative to dQ/da, i.e. to the reward's scale.
+
+    ``n_step``: beyond the paper, 1 (off) by default. Each stored transition carries the
+    discounted sum of the next ``n_step`` rewards and the state ``n_step`` steps later, and
+    the TD target bootstraps with ``gamma ** n_step``: a value (the cost of a corner taken
+    too fast) reaches the states that caused it in 1/n of the updates (Sutton 1988; D4PG and
+    Rainbow use 3-5). The return is not corrected for the replay's older policies: a bias
+    that grows with n. A terminated episode's last n-1 transitions are stored with the
+    rewards up to its end (nothing to bootstrap from); a truncated one's last n-1 are
+    dropped, as their shorter return would need a bootstrap discount of ``gamma ** k``.
     """
 
     gamma: Annotated[float, Field(ge=0, le=1)] = 0.99
@@ -320,9 +329,10 @@ class AgentConfig(_Strict):
     target_noise: Annotated[float, Field(ge=0)] = 0.0
     target_noise_clip: Annotated[float, Field(ge=0)] = 0.5
     preact_penalty: Annotated[float, Field(ge=0)] = 0.0
+    n_step: Annotated[int, Field(ge=1, le=100)] = 1
 
     _added_fields = frozenset({"twin_critics", "policy_delay", "target_noise",
-                               "target_noise_clip", "preact_penalty"})
+                               "target_noise_clip", "preact_penalty", "n_step"})
 
     @property
     def td3(self) -> bool:
@@ -342,6 +352,10 @@ class RunConfig(_Strict):
     """The agent's action: ``separate`` (the paper's steer, accel, brake) or ``one`` (steer
     and one pedal axis in [-1, 1], throttle above 0 and brake below; the noise settings
     then have 2 values per dim: steer, pedal). See ``torcs_lab.common.control``."""
+    full_lock_kmh: Annotated[float, Field(gt=0)] | None = None
+    """A steering limit that falls with the speed: above this speed a steer action of +-1
+    is ``(full_lock_kmh / speed) ** 2`` of the lock (``common.control.steer_scale``).
+    None: +-1 is the full lock at every speed (the paper's action)."""
     car: str = "car1-trb1"
     scripted_warmup_steps: Annotated[int, Field(ge=0)] = 0
     """The run's first episodes, up to this many env steps, are driven by the scripted
@@ -368,7 +382,7 @@ class RunConfig(_Strict):
     the experiment was written for (see ``scaled_to``); 1.0 when it did not."""
 
     _added_fields = frozenset({"eval_every", "eval_train_tracks", "schedule_scale", "pedals",
-                                "scripted_warmup_steps"})
+                                "scripted_warmup_steps", "full_lock_kmh"})
 
     @model_validator(mode="after")
     def _noise_fits_the_action(self) -> RunConfig:

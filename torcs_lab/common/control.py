@@ -65,6 +65,25 @@ def join_pedals(accel: float, brake: float) -> float:
     return accel - brake
 
 
+def steer_scale(speed_kmh: float, full_lock_kmh: float | None) -> float:
+    """The share of the steering lock that a steer action of +-1 gives at ``speed_kmh``
+    (``full_lock_kmh`` in the run config; None: always 1, the paper's action).
+
+    Up to ``full_lock_kmh`` it is the full lock; above, ``(full_lock_kmh / speed) ** 2``.
+    The square follows the grip: the steady turn the tyres can hold has a lateral
+    acceleration v^2 * curvature of at most ~1.5 g, and a wheel angle ~ wheelbase *
+    curvature, so the angle the grip allows falls as 1 / v^2 (car1-trb1, 2.6 m wheelbase,
+    0.37 rad lock: full lock is all the grip holds at ~40 km/h; 60 km/h leaves ~2.5x the
+    grip-limited angle at every speed for correcting a slide). A full-lock action at 160
+    km/h, which spins the car, becomes 14 % of the lock, and the exploration noise on the
+    steer shrinks with the speed in the same way.
+    """
+    if full_lock_kmh is None:
+        return 1.0
+    v = abs(speed_kmh)
+    return 1.0 if v <= full_lock_kmh else (full_lock_kmh / v) ** 2
+
+
 def action_repeat(control_hz: float) -> int:
     """Robot ticks per control step; ``ValueError`` unless ``control_hz`` divides 50."""
     if (not isinstance(control_hz, int | float) or isinstance(control_hz, bool)

@@ -44,6 +44,7 @@ from torcs_lab.common.control import (
     action_layout,
     action_repeat,
     split_pedal,
+    steer_scale,
 )
 from torcs_lab.common.sensors import DEFAULT_ANGLES, STATE_SIZES
 from torcs_lab.torcs import install, launcher, scr, tracks
@@ -165,6 +166,9 @@ class TorcsEnv(gym.Env):
         pedals: ``separate`` (the action is [steer, accel, brake]) or ``one`` ([steer,
             pedal], the pedal in [-1, 1]: throttle above 0, brake below; see
             :mod:`torcs_lab.common.control`).
+        full_lock_kmh: above this speed (the last observation's ``speedX``) a steer of
+            +-1 is ``(full_lock_kmh / speed) ** 2`` of the steering lock
+            (:func:`~torcs_lab.common.control.steer_scale`); None: always the full lock.
         car: TORCS car name (``cars/<car>`` in the data folder).
         timeout_s: how long both sides wait for each other (handshake, each step), in wall
             time; default ``$TORCS_LAB_TIMEOUT_S`` or 10 s (raise it for a machine so busy
@@ -188,6 +192,7 @@ class TorcsEnv(gym.Env):
         angles: Sequence[float] | None = None,
         manual_gear: bool = False,
         pedals: str = "separate",
+        full_lock_kmh: float | None = None,
         car: str = install.DEFAULT_CAR,
         timeout_s: float | None = None,
         server: str | None = None,
@@ -210,6 +215,12 @@ class TorcsEnv(gym.Env):
         self.manual_gear = bool(manual_gear)
         self.pedals = pedals
         self._one_pedal = pedals == "one"
+        if full_lock_kmh is not None and not (isinstance(full_lock_kmh, int | float)
+                                              and math.isfinite(full_lock_kmh)
+                                              and full_lock_kmh > 0):
+            raise ValueError(f"full_lock_kmh = {full_lock_kmh!r}: must be a positive speed in "
+                             "km/h, or None for the full lock at every speed")
+        self.full_lock_kmh = None if full_lock_kmh is None else float(full_lock_kmh)
         self.car = car
         self.timeout_s = float(timeout_s)
         self.reward_fn = reward_fn
@@ -409,6 +420,8 @@ class TorcsEnv(gym.Env):
         steer = _STEER_LO if steer < _STEER_LO else (_STEER_HI if steer > _STEER_HI else steer)
         accel = _ACCEL_LO if accel < _ACCEL_LO else (_ACCEL_HI if accel > _ACCEL_HI else accel)
         brake = _BRAKE_LO if brake < _BRAKE_LO else (_BRAKE_HI if brake > _BRAKE_HI else brake)
+        if self.full_lock_kmh is not None and self._flat is not None:
+            steer *= steer_scale(self._flat.item(self._i_speed), self.full_lock_kmh)
         if self.manual_gear:
             g = vals[-1]
             if not math.isfinite(g):
@@ -423,6 +436,7 @@ class TorcsEnv(gym.Env):
         """The parser learnt a (new) message layout: where the fields we read lie."""
         self._i_cur, self._i_last = slices["curLapTime"].start, slices["lastLapTime"].start
         self._i_gear, self._i_rpm = slices["gear"].start, slices["rpm"].start
+        self._i_speed = slices["speedX"].start
         self._i_dist, self._i_dmg = slices["distRaced"].start, slices["damage"].start
         pose = slices.get(scr.POSE_GROUP)  # the robot's extension; absent from other servers
         self._i_pose = pose.start if pose is not None and pose.stop - pose.start == 4 else None

@@ -22,12 +22,13 @@ with the command it then gave.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from torcs_lab.common.control import split_pedal
+from torcs_lab.common.control import split_pedal, steer_scale
 from torcs_lab.db.telemetry import lap_numbers, normalise
 
 if TYPE_CHECKING:
@@ -54,6 +55,7 @@ class DriveRecorder:
     def __init__(self, env: Any):
         self.env = env
         self._one_pedal = getattr(env, "pedals", "separate") == "one"
+        self._full_lock_kmh = getattr(env, "full_lock_kmh", None)
         self._rows: list[tuple[float, ...]] = []
 
     def __len__(self) -> int:
@@ -72,6 +74,8 @@ class DriveRecorder:
         x, y, z, yaw = pose if pose is not None else (np.nan,) * 4
         cur, dfs, dr, spd, gear, tp, dmg, rpm = (
             float(obs[k][0]) if k in obs else np.nan for k in _OBS)  # (stand-ins lack some)
+        if self._full_lock_kmh is not None and math.isfinite(spd):  # the steer the car got
+            steer *= steer_scale(spd, self._full_lock_kmh)
         t = float(info.get("sim_time", np.nan)) if info else np.nan
         self._rows.append((t, cur, dfs, dr, x, y, z, yaw, spd, steer, accel, brake, gear,
                            tp, dmg, rpm))

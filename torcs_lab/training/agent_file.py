@@ -37,18 +37,20 @@ class AgentMeta:
     source: str  # e.g. "run12 (odd-vs-even/odd, seed 0) latest.pt at step 150000"
     config_hash: str
     pedals: str = "separate"  # files written before the one-pedal layout have none
+    full_lock_kmh: float | None = None  # nor before the speed-dependent steering limit
 
     @classmethod
     def of_run(cls, config: RunConfig, source: str) -> AgentMeta:
         return cls(sensors=config.sensors.model_dump(mode="json"), control_hz=config.control_hz,
                    car=config.car, source=source, config_hash=config.config_hash(),
-                   pedals=config.pedals)
+                   pedals=config.pedals, full_lock_kmh=config.full_lock_kmh)
 
     def env(self, track: str) -> Any:
         """The simulator on ``track`` as this driver observes and acts."""
         from torcs_lab.torcs.env import TorcsEnv
 
         return TorcsEnv(track, control_hz=self.control_hz, pedals=self.pedals,
+                        full_lock_kmh=self.full_lock_kmh,
                         angles=list(Sensors.model_validate(self.sensors).angles), car=self.car)
 
 

@@ -54,7 +54,8 @@ def make_env(config: RunConfig) -> Any:
     from torcs_lab.torcs.env import TorcsEnv
 
     return TorcsEnv(config.tracks[0], control_hz=config.control_hz, pedals=config.pedals,
-                    angles=list(config.sensors.angles), car=config.car)
+                    full_lock_kmh=config.full_lock_kmh, angles=list(config.sensors.angles),
+                    car=config.car)
 
 
 def make_agent(config: RunConfig, obs_dim: int, device: str) -> Any:

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from torcs_lab.common.config import RunConfig
-from torcs_lab.common.control import join_pedals
+from torcs_lab.common.control import join_pedals, steer_scale
 
 SPEED_RANGE_KMH = (60.0, 180.0)
 """Target speeds, uniform per episode: slow enough to lap, fast enough to crash."""
@@ -34,17 +34,22 @@ STEER_NOISE = 0.05
 class ScriptedEpisode:
     """The scripted driver for one episode, acting in the agent's action layout."""
 
-    def __init__(self, target_kmh: float, rng: np.random.Generator, pedals: str) -> None:
+    def __init__(self, target_kmh: float, rng: np.random.Generator, pedals: str,
+                 full_lock_kmh: float | None = None) -> None:
         from torcs_lab.torcs.controllers import scripted_action
 
         self.target_kmh = float(target_kmh)
         self._rng = rng
         self._drive = scripted_action
         self._one_pedal = pedals == "one"
+        self._full_lock_kmh = full_lock_kmh
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         steer, accel, brake = (float(v) for v in self._drive(obs, self.target_kmh))
-        steer = min(1.0, max(-1.0, steer + STEER_NOISE * float(self._rng.standard_normal())))
+        steer += STEER_NOISE * float(self._rng.standard_normal())
+        # in the agent's units: the env scales the steer down at speed (full_lock_kmh)
+        steer /= steer_scale(float(obs["speedX"][0]), self._full_lock_kmh)
+        steer = min(1.0, max(-1.0, steer))
         if self._one_pedal:
             return np.array([steer, join_pedals(accel, brake)], dtype=np.float32)
         return np.array([steer, accel, brake], dtype=np.float32)
@@ -57,13 +62,15 @@ class ScriptedWarmup:
         self.steps = config.scripted_warmup_steps
         self.seed = config.seed
         self.pedals = config.pedals
+        self.full_lock_kmh = config.full_lock_kmh
 
     def episode(self, index: int, global_step: int) -> ScriptedEpisode | None:
         """The driver of episode ``index`` starting at ``global_step``; None: the agent's."""
         if global_step >= self.steps:
             return None
         rng = np.random.default_rng([self.seed, index, 0x5C21])
-        return ScriptedEpisode(float(rng.uniform(*SPEED_RANGE_KMH)), rng, self.pedals)
+        return ScriptedEpisode(float(rng.uniform(*SPEED_RANGE_KMH)), rng, self.pedals,
+                               self.full_lock_kmh)
 
 
 def drives(driver: ScriptedEpisode | None, agent: Any, obs: dict[str, np.ndarray],
