@@ -49,7 +49,7 @@ for spec in run1:recipe-s0 run5:recipe-s1 run7:recipe-s2 run4:td3-s0 run6:brake-
 done
 # runs 15 on (trained with the eval-best checkpoint): the agent at the evaluation that
 # drove the training tracks best, as `scorecard --pick train-best` scores it
-for spec in run16:one-pedal-demo-s0 run22:unscaled-one-pedal-s2 run23:no-early-end-s2 \
+for spec in run16:one-pedal-demo-s0 run22:unscaled-one-pedal-s2 run24:no-early-end-s1 \
             run25:unscaled-one-pedal-300k-s2 run33:unscaled-one-pedal-300k-s0 \
             run34:unscaled-one-pedal-300k-s1; do
   torcs-lab export-agent "${spec%%:*}" --checkpoint eval-best --db "$DB" \

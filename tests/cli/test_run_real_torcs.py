@@ -3,6 +3,7 @@ then `show` and `report` on what it recorded (the chain `make demo` runs, scaled
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -59,11 +60,21 @@ def test_quickstart_runs_on_real_torcs(workdir: Path, monkeypatch: pytest.Monkey
                               "latest"])
     assert res.exit_code == 0, res.output
     assert agent.is_file() and "run1 (quickstart/default, seed 0)" in res.output
+    # the source names the step of the checkpoint exported, not the run's last step
+    import shutil
+
+    early = info.checkpoint_dir / "early.pt"
+    shutil.copy(info.checkpoint_dir / "latest.pt", early)
+    state = json.loads((info.checkpoint_dir / "latest.state.json").read_text())
+    (info.checkpoint_dir / "early.state.json").write_text(json.dumps({**state,
+                                                                      "global_step": 123}))
+    res = runner.invoke(app, ["export-agent", "run1", "-o", str(workdir / "early.agent.pt"),
+                              "--checkpoint", str(early)])
+    assert res.exit_code == 0, res.output
+    assert "early.pt, 123 steps" in res.output, res.output
     res = runner.invoke(app, ["drive", "--agent", str(agent), "--track", "e-track-3",
                               "--json", "--no-builtin"])
     assert res.exit_code == 0, res.output
-    import json
-
     rep = json.loads(res.stdout)
     assert rep["track"] == "e-track-3" and rep["builtin_ratio"] is None
     assert {"laps", "lap_times_s", "distance_m"} <= rep.keys() and rep["distance_m"] >= 0

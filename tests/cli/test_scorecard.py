@@ -98,3 +98,19 @@ def test_a_variant_at_two_budgets_gets_a_row_per_budget(tmp_path: Path) -> None:
         ["150,000 steps", "300,000 steps"]
     assert all(", " not in r["label"] or "steps" not in r["label"]
                for r in rows if r["variant"] == "recipe")  # one budget: label as it is
+
+
+def test_per_seed_columns_list_the_seeds_in_order_not_the_runs(tmp_path: Path) -> None:
+    """beyond's no-early-end ran seed 0 (run2), then seed 2 (run23), then seed 1 (run24)."""
+    shutil.copy(PAPER.parents[1] / "beyond" / "torcs-lab.db", tmp_path / "beyond.db")
+    db = f"sqlite:///{tmp_path / 'beyond.db'}"
+    res = CliRunner().invoke(app, ["scorecard", "beyond", "--json", "--pick", "train-best",
+                                   "--db", db])
+    assert res.exit_code == 0, res.output
+    row = next(r for r in json.loads(res.output) if r["variant"] == "no-early-end")
+    assert [(r["run"], r["seed"]) for r in row["runs"]] == [("run2", 0), ("run24", 1),
+                                                            ("run23", 2)]
+    md = CliRunner().invoke(app, ["scorecard", "beyond", "--pick", "train-best", "--db", db])
+    line = next(x for x in md.output.splitlines() if x.startswith("| recipe - early end |"))
+    # seed 1 lapped all 5 training tracks at 31,641 steps
+    assert "| 1/5, 5/5, 1/5 |" in line and "76,362, 31,641, 76,982 |" in line

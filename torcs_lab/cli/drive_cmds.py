@@ -91,7 +91,7 @@ def export_agent_cmd(
     --agent FILE` drives it anywhere."""
     from torcs_lab.db import RunNotFoundError, get_run
     from torcs_lab.training.agent_file import export_agent
-    from torcs_lab.training.checkpoints import CheckpointError, resolve_checkpoint
+    from torcs_lab.training.checkpoints import CheckpointError, load_state, resolve_checkpoint
 
     engine = open_db(db, write=False)
     try:
@@ -99,8 +99,12 @@ def export_agent_cmd(
         path = resolve_checkpoint(info.checkpoint_dir, checkpoint)
     except (RunNotFoundError, CheckpointError, FileNotFoundError, ValueError) as e:
         raise fail(str(e)) from e
+    try:  # the step the checkpoint was written at (eval-best and best lie before the end)
+        steps = load_state(path.parent, path.stem).global_step
+    except CheckpointError:  # a checkpoint file given by path may come without its state
+        steps = info.steps_done
     source = (f"{info.name} ({info.experiment}/{info.variant}, seed {info.seed}), "
-              f"{path.name}, {fmt(info.steps_done, ',.0f')} steps, config {info.config_hash}")
+              f"{path.name}, {fmt(steps, ',.0f')} steps, config {info.config_hash}")
     written = export_agent(path, info.config, out, source)
     console.print(f"wrote {written} ({written.stat().st_size / 1e6:.2f} MB): {source}")
 

@@ -150,6 +150,8 @@ def scorecard(engine: Engine, experiments: Sequence[str],
             heldout_tracks=len(held), lap_ratios=ratios,
             first_heldout_lap_step=int(lapped_held["step"].min()) if len(lapped_held)
             else None, picked_step=None if step is None else int(step)))
+    for row in rows.values():  # "per seed" columns list the seeds in order, whatever the
+        row.seeds.sort(key=lambda x: x.seed)  # order their runs were made in
     return list(rows.values())
 
 
