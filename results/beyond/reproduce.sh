@@ -31,8 +31,13 @@ run --variant no-low-rate --seeds 1,2                        # runs 39-40, 150k
 # 2026-12-17 (AMD EPYC Zen 1, session 6)
 run --variant td3 --seeds 1,2                                # runs 41-42, 150k
 run --variant unscaled-one-pedal-steer-limit --variant unscaled-one-pedal-5step-steer-limit \
-    --variant unscaled-one-pedal-5step --seeds 0,1,2        # runs 43-51, 150k
-# still to run: every row but three at 300k
+    --variant unscaled-one-pedal-5step --seeds 0,1,2        # runs 43-51, 150k (runs 52-54,
+                                                             # steer-limit-preact, cancelled)
+run --variant unscaled-5step --variant one-pedal-5step --seeds 0,1,2   # runs 55-60, 150k
+run --variant unscaled-5step-preact --seeds 2,0                        # runs 61-62, 150k
+run --variant unscaled-5step --seeds 3,4                               # runs 63-64, 150k
+# still to run: seed 1 of unscaled-5step-preact; the 5-step rows at 300k and their other
+# ablation rows (- early end, - 10 Hz); every other row at 300k
 torcs-lab baseline --driver berniw,inferno --laps 2 --db "$DB" \
   --tracks g-track-1,forza,aalborg,alpine-1,wheel-1,g-track-2,e-track-3,ruudskogen,street-1
 torcs-lab report --experiment beyond --db "$DB" --out-dir results/beyond
@@ -51,13 +56,23 @@ done
 # drove the training tracks best, as `scorecard --pick train-best` scores it
 for spec in run16:one-pedal-demo-s0 run22:unscaled-one-pedal-s2 run24:no-early-end-s1 \
             run25:unscaled-one-pedal-300k-s2 run33:unscaled-one-pedal-300k-s0 \
-            run34:unscaled-one-pedal-300k-s1; do
+            run34:unscaled-one-pedal-300k-s1 run43:unscaled-one-pedal-steer-limit-s0; do
   torcs-lab export-agent "${spec%%:*}" --checkpoint eval-best --db "$DB" \
+    -o "results/beyond/${spec##*:}.agent.pt"
+done
+# the 5-step rows' and the steering limit's final agents
+for spec in run45:unscaled-one-pedal-steer-limit-s2 run49:unscaled-one-pedal-5step-s0 \
+            run50:unscaled-one-pedal-5step-s1 run51:unscaled-one-pedal-5step-s2 \
+            run55:unscaled-5step-s0 run56:unscaled-5step-s1 run57:unscaled-5step-s2 \
+            run63:unscaled-5step-s3 run64:unscaled-5step-s4; do
+  torcs-lab export-agent "${spec%%:*}" --checkpoint latest --db "$DB" \
     -o "results/beyond/${spec##*:}.agent.pt"
 done
 # the agents on the 11 installed road tracks that no config names
 UNNAMED=alpine-2,brondehach,corkscrew,e-track-1,e-track-2,e-track-4,e-track-6,eroad,g-track-3,ole-road-1,wheel-2
-for a in one-pedal-demo-s0 unscaled-one-pedal-s2 unscaled-one-pedal-300k-s2; do
+for a in one-pedal-demo-s0 unscaled-one-pedal-s2 unscaled-one-pedal-300k-s2 \
+         unscaled-one-pedal-steer-limit-s2 unscaled-one-pedal-5step-s0 unscaled-one-pedal-5step-s1 \
+         unscaled-5step-s0 unscaled-5step-s1; do
   torcs-lab drive --agent "results/beyond/$a.agent.pt" --track "$UNNAMED" --json --db "$DB" \
     > "results/beyond/$a-unnamed-road-tracks.jsonl"
 done
