@@ -2,7 +2,7 @@
 # The beyond-the-paper runs of results/beyond/torcs-lab.db, at 150,000 steps per run (half
 # of experiments.toml's 300,000; --steps scales the evaluation interval with it), one or
 # two at a time on a 2-core machine: 2026-12-15 (Intel Xeon) runs 1-8, 2026-12-16 (AMD EPYC
-# Zen 1) runs 9-40 (25-34 at the full 300,000), 2026-12-17 (the same) runs 41 on. Then the yardstick, the figure, the tables
+# Zen 1) runs 9-40 (25-34 at the full 300,000), 2026-12-17 (AMD EPYC family 23 model 49, Zen 2 by its model number) runs 41 on. Then the yardstick, the figure, the tables
 # and the agents.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -28,7 +28,7 @@ torcs-lab run beyond --variant unscaled-one-pedal-full-replay --seeds 2 --worker
 torcs-lab run beyond --variant unscaled-one-pedal --seeds 0,1 --workers 2 --db "$DB"
 run --variant crash-cost --variant brake-noise --seeds 1,2   # runs 35-38, 150k
 run --variant no-low-rate --seeds 1,2                        # runs 39-40, 150k
-# 2026-12-17 (AMD EPYC Zen 1, session 6)
+# 2026-12-17 (AMD EPYC family 23 model 49, session 6)
 run --variant td3 --seeds 1,2                                # runs 41-42, 150k
 run --variant unscaled-one-pedal-steer-limit --variant unscaled-one-pedal-5step-steer-limit \
     --variant unscaled-one-pedal-5step --seeds 0,1,2        # runs 43-51, 150k (runs 52-54,
