@@ -36,6 +36,7 @@ run --variant unscaled-one-pedal-steer-limit --variant unscaled-one-pedal-5step-
 run --variant unscaled-5step --variant one-pedal-5step --seeds 0,1,2   # runs 55-60, 150k
 run --variant unscaled-5step-preact --seeds 2,0                        # runs 61-62, 150k
 run --variant unscaled-5step --seeds 3,4                               # runs 63-64, 150k
+run --variant unscaled-one-pedal-5step --seeds 3,4                     # runs 65-66, 150k
 # still to run: seed 1 of unscaled-5step-preact; the 5-step rows at 300k and their other
 # ablation rows (- early end, - 10 Hz); every other row at 300k
 torcs-lab baseline --driver berniw,inferno --laps 2 --db "$DB" \
