@@ -227,13 +227,15 @@ def test_steer_scale_is_full_up_to_the_speed_then_falls_with_its_square() -> Non
 
 
 @pytest.mark.parametrize("data,digest", HASHES_BEFORE_TD3)
-def test_n_step_and_steering_limit_at_their_defaults_keep_the_config_hash(data: dict,
-                                                                          digest: str) -> None:
+def test_n_step_steering_limit_and_inverting_gradients_at_their_defaults_keep_the_config_hash(
+        data: dict, digest: str) -> None:
     agent = data.get("agent", {})
     same = RunConfig.model_validate({**data, "full_lock_kmh": None,
-                                     "agent": {**agent, "n_step": 1}})
+                                     "agent": {**agent, "n_step": 1,
+                                               "inverting_gradients": False}})
     assert same.config_hash() == digest
-    for changed in ({**data, "full_lock_kmh": 60.0}, {**data, "agent": {**agent, "n_step": 3}}):
+    for changed in ({**data, "full_lock_kmh": 60.0}, {**data, "agent": {**agent, "n_step": 3}},
+                    {**data, "agent": {**agent, "inverting_gradients": True}}):
         assert RunConfig.model_validate(changed).config_hash() != digest
     for bad in ({"full_lock_kmh": 0}, {"agent": {"n_step": 0}}):
         with pytest.raises(ValueError):

@@ -218,12 +218,16 @@ def test_n_step_target_bootstraps_with_gamma_to_the_n(impl: str) -> None:
     assert m["critic_loss"] == pytest.approx(expected, rel=1e-5)
 
 
-@pytest.mark.parametrize("penalty", [0.0, 0.5])
+@pytest.mark.parametrize(("penalty", "invert"), [(0.0, False), (0.5, False), (0.0, True)])
 @pytest.mark.parametrize("impl", [NATIVE, "python", "autograd"])
 def test_actor_step_builds_no_critic_grads_and_targets_track_softly(impl: str,
-                                                                    penalty: float) -> None:
-    agent = make_agent(small_config(warmup_steps=0, tau=0.05, preact_penalty=penalty),
-                       impl=impl)
+                                                                    penalty: float,
+                                                                    invert: bool) -> None:
+    agent = make_agent(small_config(warmup_steps=0, tau=0.05, preact_penalty=penalty,
+                                    inverting_gradients=invert), impl=impl)
+    if invert:  # one output beyond its bound, where the inverted gradient turns back
+        with torch.no_grad():
+            agent.actor.out.bias[0] += 1.5
     if agent._fused is not None:
         agent._fused.keep_grads()  # the native update keeps weight gradients in cache only
     run(agent, StandInEnv(1), 30)
@@ -238,7 +242,8 @@ def test_actor_step_builds_no_critic_grads_and_targets_track_softly(impl: str,
         torch.testing.assert_close(g, p_ref.grad, rtol=1e-5, atol=1e-7)
         assert p.requires_grad
     # the actor's gradient is the deterministic policy gradient through the updated critic
-    # (plus, with preact_penalty, that of the penalty on the tanh's arguments)
+    # (plus, with preact_penalty, that of the penalty on the tanh's arguments; with
+    # inverting_gradients through InvertingClip)
     critic_new = copy.deepcopy(agent.critic)
     u = actor.pre_activation(b.obs)
     (-critic_new(b.obs, actor.bound(u)).mean() + penalty * (u * u).sum(1).mean()).backward()
@@ -287,6 +292,39 @@ def test_preact_penalty_pulls_a_saturated_output_back(impl: str) -> None:
     assert before > 10
     assert plain == pytest.approx(before, abs=0.5)
     assert penalised < before - 3
+
+
+def test_inverting_clip_scales_and_turns_back_the_gradient() -> None:
+    """Hausknecht & Stone's rule: a loss gradient g < 0 (raise the output) is scaled by
+    (1 - u) / 2, g > 0 by (u + 1) / 2; beyond a bound it points back into the range."""
+    from torcs_lab.agent.networks import InvertingClip
+
+    u = torch.tensor([0.5, 0.5, 2.0, -3.0, 2.0], requires_grad=True)
+    t = InvertingClip.apply(u)
+    assert t.tolist() == [0.5, 0.5, 1.0, -1.0, 1.0]
+    g = torch.tensor([-1.0, 1.0, -1.0, 1.0, 1.0])
+    t.backward(g)
+    assert u.grad is not None
+    torch.testing.assert_close(u.grad, torch.tensor([-0.25, 0.75, 0.5, -1.0, 1.5]))
+
+
+@pytest.mark.parametrize("impl", [NATIVE, "python", "autograd"])
+def test_inverting_gradients_bring_an_out_of_range_output_back(impl: str) -> None:
+    """The output pushed far past its bound, where a tanh stays saturated for good
+    (``test_preact_penalty_pulls_a_saturated_output_back``), returns into the range."""
+    agent = make_agent(small_config(warmup_steps=32, actor_lr=1e-2, inverting_gradients=True),
+                       impl=impl)
+    assert agent.output_activations == ["clip"] * 3
+    with torch.no_grad():
+        agent.actor.out.bias[1] += 12.0  # k = 1 for a clipped output: u = o
+    x = torch.from_numpy(np.random.default_rng(0).uniform(-1, 1, (64, OBS)).astype(np.float32))
+    assert agent.actor.pre_activation(x)[:, 1].mean().item() > 10
+    _, metrics, _ = run(agent, StandInEnv(0), 400)
+    assert len(metrics) > 300
+    u = agent.actor.pre_activation(x)[:, 1]
+    assert u.mean().item() < 1.5
+    a = agent.actor(x)
+    assert (a >= torch.from_numpy(LOW)).all() and (a <= torch.from_numpy(HIGH)).all()
 
 
 def test_same_seed_same_actions_and_losses() -> None:

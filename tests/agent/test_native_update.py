@@ -59,9 +59,10 @@ def test_native_matches_autograd(activation: str, norm: str, batch: int) -> None
 
 
 @needs_native
-@pytest.mark.parametrize("penalty", [0.0, 0.1])
-def test_native_matches_autograd_on_the_papers_networks(penalty: float) -> None:
-    cfg = AgentConfig(batch_size=32, buffer_size=500, warmup_steps=32, preact_penalty=penalty)
+@pytest.mark.parametrize(("penalty", "invert"), [(0.0, False), (0.1, False), (0.0, True)])
+def test_native_matches_autograd_on_the_papers_networks(penalty: float, invert: bool) -> None:
+    cfg = AgentConfig(batch_size=32, buffer_size=500, warmup_steps=32, preact_penalty=penalty,
+                      inverting_gradients=invert)
     kw = dict(output_activations=OUTPUT_ACTIVATIONS, seed=1)
     a = DDPGAgent(OBS, LOW, HIGH, cfg, update_impl="native", **kw)
     b = DDPGAgent(OBS, LOW, HIGH, cfg, update_impl="autograd", **kw)

@@ -85,16 +85,19 @@ def test_one_pedal_agent_trains_exports_and_drives(torcs_robot: None, tmp_path: 
         "full_lock_kmh": 20.0,
         "episode": {"max_steps": 100},
         "agent": {"warmup_steps": 50, "batch_size": 16, "buffer_size": 1000, "n_step": 3,
+                  "inverting_gradients": True,
                   "noise": {"theta": [0.6, 0.15], "mu": [0.0, 0.3], "sigma": [0.3, 0.15]}}})
     DDPGTrainer(device="cpu").train(cfg, LocalRunContext(checkpoint_dir=tmp_path / "run"))
     checkpoint = ckpt.agent_path(tmp_path / "run", ckpt.LATEST)
     agent = DDPGAgent.load(checkpoint)
-    assert agent.action_dim == 2 and agent.output_activations == ["tanh", "tanh"]
+    assert agent.action_dim == 2 and agent.output_activations == ["clip", "clip"]
     assert agent.buffer.size > 0 and agent.buffer.action_dim == 2
     assert agent.config.n_step == 3 and agent.buffer.size <= agent.total_steps
     out = export_agent(checkpoint, cfg, tmp_path / "pedal.agent.pt", source="one pedal")
     driver = load_driver(out)
     assert driver.meta.pedals == "one" and driver.act(np.zeros(driver.builder.dim)).shape == (2,)
+    x = np.random.default_rng(3).standard_normal(driver.builder.dim).astype(np.float32) * 50
+    np.testing.assert_allclose(driver.act(x), agent.act(x, explore=False), rtol=1e-5, atol=1e-6)
     assert driver.meta.full_lock_kmh == 20.0
     assert load_driver(checkpoint, cfg).meta.pedals == "one"
     report = drive_agent(driver, "g-track-1", 1)  # 200 steps: it barely moves, or stalls

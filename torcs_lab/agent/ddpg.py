@@ -79,8 +79,9 @@ class DDPGAgent:
 
     ``obs_dim``: length of observation vectors. ``action_low``/``action_high``: per-dim
     bounds; actions returned by ``act`` and stored by ``observe`` are clipped to them.
-    ``output_activations``: per action dim ``tanh`` or ``sigmoid`` (each mapped onto
-    [low, high]); TORCS uses ``("tanh", "sigmoid", "sigmoid")``; default all ``tanh``.
+    ``output_activations``: per action dim ``tanh``, ``sigmoid`` (each mapped onto
+    [low, high]) or ``clip``; TORCS uses ``("tanh", "sigmoid", "sigmoid")``; default all
+    ``tanh``; with ``config.inverting_gradients`` all ``clip``.
     ``seed`` fixes network init, replay sampling and noise; on CPU the same seed and the same
     call sequence give bitwise the same actions and losses. ``update_impl``: ``fused`` (the
     default; hand-derived gradients over flat parameter buffers, see ``fast_update``; used for
@@ -110,6 +111,8 @@ class DDPGAgent:
         if len(kinds) != self.action_dim:
             raise ValueError(f"output_activations has {len(kinds)} entries; the action space "
                              f"has {self.action_dim} dims")
+        if cfg.inverting_gradients:
+            kinds = ["clip"] * self.action_dim
         self.output_activations = kinds
         self.device = resolve_device(device)
         self.seed = int(seed)
@@ -118,8 +121,10 @@ class DDPGAgent:
         # "native" / "python" pick the fused update's backend; both are "fused" in checkpoints
         backend = update_impl if update_impl in ("native", "python") else "auto"
         # TD3's options exist in the autograd update only: they override any requested one
+        # (and so do clipped outputs beside squashed ones: the fused update does one kind)
+        mixed = "clip" in kinds and any(k != "clip" for k in kinds)
         self.update_impl = "autograd" if cfg.norm == "batch" or update_impl == "autograd" \
-            or cfg.td3 else "fused"
+            or cfg.td3 or mixed else "fused"
         # the TD target's discount of Q(s'): s' is n_step steps on
         self.bootstrap_gamma = float(cfg.gamma) ** int(cfg.n_step)
         # this episode's last n_step (obs, action, reward) not yet stored (n_step > 1)

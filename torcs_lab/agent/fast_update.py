@@ -34,7 +34,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from torcs_lab.agent import native
-from torcs_lab.agent.networks import Actor, Critic
+from torcs_lab.agent.networks import Actor, Critic, inverted_gradient
 from torcs_lab.agent.replay import ReplayBuffer
 
 _SELU_ALPHA = 1.6732632423543772
@@ -212,12 +212,20 @@ class FusedDDPGUpdate:
         self._cg = _grad_views(critic, self.critic_grad)
         self.h1 = critic.l1.out_features
         self._out_gain = (actor.out_scale * actor.out_k).detach()
+        # AgentConfig.inverting_gradients: every output clipped (one kind for all: the agent
+        # sends actors with both kinds to the autograd update)
+        if actor._clip_any and not actor._clip_all:
+            raise ValueError("the fused update bounds every output the same way: all clip or "
+                             "none")
+        self.clip = actor._clip_all
         self._layers = {id(m): self._actor_layers(m, activation) for m in (actor, actor_target)}
         self._rest = {id(m): self._critic_rest(m) for m in (critic, critic_target)}
         self._native = self._make_native(backend)
         self.backend = "native" if self._native is not None else "python"
         if self._native is not None and self.preact_penalty > 0:
             self._native.set_preact_penalty(self.preact_penalty)  # type: ignore[attr-defined]
+        if self._native is not None and self.clip:
+            self._native.set_output_clip(True)  # type: ignore[attr-defined]
 
     def _make_native(self, backend: str) -> object | None:
         """The C++ update over the same buffers, or None (``python``; CUDA; not built)."""
@@ -275,7 +283,7 @@ class FusedDDPGUpdate:
     def actor_forward(self, actor: Actor, s: torch.Tensor, keep: bool
                       ) -> tuple[torch.Tensor, list[tuple], torch.Tensor]:
         """mu(s); with ``keep`` also what the backward needs: per layer (input, z, ln stats,
-        output), then (last hidden output, u = k*o), and tanh(u)."""
+        output), then (last hidden output, u = k*o), and tanh(u) (clip: clamp(u, -1, 1))."""
         saved: list[tuple] = []
         h = s
         for layer in self._layers[id(actor)]:
@@ -291,7 +299,7 @@ class FusedDDPGUpdate:
             h = out
         o = torch.addmm(actor.out.bias, h, actor.out.weight.t())
         u = o * actor.out_k
-        t = torch.tanh(u)
+        t = u.clamp(-1.0, 1.0) if self.clip else torch.tanh(u)
         a = torch.addcmul(actor.out_offset, t, actor.out_scale)
         if keep:
             saved.append((h, u))
@@ -331,8 +339,11 @@ class FusedDDPGUpdate:
 
     def _actor_backward(self, g_a: torch.Tensor, saved: list[tuple], t: torch.Tensor) -> None:
         actor, grads = self.actor, self._ag
-        g = _aten.tanh_backward(g_a * self._out_gain, t)  # through tanh(k o) * scale
         h_last, u = saved[-1]
+        if self.clip:  # through clamp(k o) * scale, gradients inverted at the bounds
+            g = inverted_gradient(g_a * actor.out_scale, u) * actor.out_k
+        else:
+            g = _aten.tanh_backward(g_a * self._out_gain, t)  # through tanh(k o) * scale
         if self.preact_penalty > 0:  # d(p * mean_b sum_j u^2)/do = 2 p u k / B
             g = g + u * actor.out_k * (2.0 * self.preact_penalty / u.shape[0])
         torch.mm(g.t(), h_last, out=grads[id(actor.out.weight)])

@@ -1,7 +1,8 @@
 """Actor and critic networks (paper section 3, Figure 2).
 
 Actor: state -> Linear 300 -> norm -> act -> Linear 400 -> norm -> act -> Linear n_actions,
-each output squashed into its action bounds (TORCS: steer tanh, accel/brake sigmoid).
+each output squashed into its action bounds (TORCS: steer tanh, accel/brake sigmoid), or
+clipped into them with inverting gradients (``clip``, Hausknecht & Stone 2016).
 Critic: state -> Linear 300 -> act; [h, action] -> Linear 600 -> act -> Linear 1 (one Q value).
 
 Hidden layers keep PyTorch's default Linear init, which is uniform in +-1/sqrt(fan_in) for
@@ -21,7 +22,7 @@ from torch import nn
 _ACTIVATIONS: dict[str, type[nn.Module]] = {
     "relu": nn.ReLU, "selu": nn.SELU, "tanh": nn.Tanh, "elu": nn.ELU,
 }
-OUTPUT_KINDS = ("tanh", "sigmoid")  # how an output is squashed into its bounds
+OUTPUT_KINDS = ("tanh", "sigmoid", "clip")  # how an output is bounded
 
 
 def _activation(name: str) -> nn.Module:
@@ -55,21 +56,48 @@ def _norm(kind: str, width: int) -> nn.Module | None:
 
 def output_affine(kinds: Sequence[str], low: Sequence[float], high: Sequence[float]
                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(k, scale, offset) so that ``tanh(k * x) * scale + offset`` maps x into [low, high].
+    """(k, scale, offset) so that ``tanh(k * x) * scale + offset`` maps x into [low, high]
+    (``clip``: ``clamp(k * x, -1, 1) * scale + offset``).
 
     sigmoid(x) = (tanh(x / 2) + 1) / 2, so tanh and sigmoid outputs share one fused expression.
     """
     k, scale, offset = [], [], []
     for i, (kind, lo, hi) in enumerate(zip(kinds, low, high, strict=True)):
         if kind not in OUTPUT_KINDS:
-            raise ValueError(f"output_activations[{i}] = {kind!r}; allowed: tanh, sigmoid")
+            raise ValueError(f"output_activations[{i}] = {kind!r}; allowed: "
+                             f"{', '.join(OUTPUT_KINDS)}")
         if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
             raise ValueError(f"action dim {i}: bounds [{lo}, {hi}] must be finite with high > low")
-        k.append(1.0 if kind == "tanh" else 0.5)
+        k.append(0.5 if kind == "sigmoid" else 1.0)
         scale.append((hi - lo) / 2.0)
         offset.append((hi + lo) / 2.0)
     as_t = lambda v: torch.tensor(v, dtype=torch.float32)  # noqa: E731
     return as_t(k), as_t(scale), as_t(offset)
+
+
+class InvertingClip(torch.autograd.Function):
+    """``clamp(u, -1, 1)`` forward; backward, the inverting gradients of Hausknecht & Stone
+    (2016, section 4.3.3): a gradient that would raise u is scaled by (1 - u) / 2, one that
+    would lower it by (u + 1) / 2. Inside the range a step shrinks as u nears the bound it
+    heads for, and outside the range the scale turns negative and pushes u back, so an
+    output can never settle beyond its bound, as a tanh's argument does (where its gradient
+    is gone). Loss gradients: g < 0 raises u."""
+
+    @staticmethod
+    def forward(ctx: torch.autograd.function.FunctionCtx, u: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(u)
+        return u.clamp(-1.0, 1.0)
+
+    @staticmethod
+    def backward(ctx: torch.autograd.function.FunctionCtx,  # type: ignore[override]
+                 g: torch.Tensor) -> torch.Tensor:
+        (u,) = ctx.saved_tensors  # type: ignore[attr-defined]
+        return inverted_gradient(g, u)
+
+
+def inverted_gradient(g: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """dL/du from dL/dt for t = clamp(u, -1, 1) under inverting gradients (``InvertingClip``)."""
+    return g * torch.where(g < 0, 1.0 - u, 1.0 + u) * 0.5
 
 
 class Actor(nn.Module):
@@ -97,14 +125,25 @@ class Actor(nn.Module):
         self.register_buffer("out_k", k)
         self.register_buffer("out_scale", scale)
         self.register_buffer("out_offset", offset)
+        clip = [kind == "clip" for kind in action_kinds]
+        self._clip_all = all(clip)
+        self._clip_any = any(clip)
+        self.register_buffer("out_clip", torch.tensor(clip, dtype=torch.bool), persistent=False)
 
     def pre_activation(self, obs: torch.Tensor) -> torch.Tensor:
-        """u, the argument of the bounded outputs' tanh (what ``preact_penalty`` keeps small)."""
+        """u, the argument of the bounded outputs' tanh or clip (what ``preact_penalty``
+        keeps small)."""
         return self.out(self.body(obs)) * self.out_k
 
     def bound(self, u: torch.Tensor) -> torch.Tensor:
         """The action of pre-activation ``u``."""
-        return torch.tanh(u) * self.out_scale + self.out_offset
+        if not self._clip_any:
+            t = torch.tanh(u)
+        elif self._clip_all:
+            t = InvertingClip.apply(u)
+        else:
+            t = torch.where(self.out_clip, InvertingClip.apply(u), torch.tanh(u))
+        return t * self.out_scale + self.out_offset
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.bound(self.pre_activation(obs))

@@ -307,6 +307,15 @@ class AgentConfig(_Strict):
     that grows with n. A terminated episode's last n-1 transitions are stored with the
     rewards up to its end (nothing to bootstrap from); a truncated one's last n-1 are
     dropped, as their shorter return would need a bootstrap discount of ``gamma ** k``.
+
+    ``inverting_gradients``: beyond the paper, off by default. The actor's outputs are
+    clipped into their bounds instead of squashed by tanh / sigmoid, and the actor's
+    gradient through them is inverted at the bounds (Hausknecht & Stone 2016, "Deep
+    reinforcement learning in parameterized action space"): dQ/da pushing an output up is
+    scaled by (1 - u) / 2, pushing it down by (u + 1) / 2, u the output in [-1, 1] units, so
+    the step shrinks near the bound it heads for and turns back beyond it. A squashed
+    output can saturate (tanh' ~ 0, the action frozen for good: the beyond seed that held
+    both pedals from 10,000 steps on); a clipped one cannot stay out of range.
     """
 
     gamma: Annotated[float, Field(ge=0, le=1)] = 0.99
@@ -330,9 +339,11 @@ class AgentConfig(_Strict):
     target_noise_clip: Annotated[float, Field(ge=0)] = 0.5
     preact_penalty: Annotated[float, Field(ge=0)] = 0.0
     n_step: Annotated[int, Field(ge=1, le=100)] = 1
+    inverting_gradients: bool = False
 
     _added_fields = frozenset({"twin_critics", "policy_delay", "target_noise",
-                               "target_noise_clip", "preact_penalty", "n_step"})
+                               "target_noise_clip", "preact_penalty", "n_step",
+                               "inverting_gradients"})
 
     @property
     def td3(self) -> bool:

@@ -706,6 +706,10 @@ class Update {
     pen_ = static_cast<float>(p);
   }
 
+  // AgentConfig.inverting_gradients: outputs clamp(u, -1, 1) instead of tanh(u), and the
+  // actor's gradient through them inverted at the bounds (Hausknecht & Stone 2016)
+  void set_output_clip(bool on) { clip_ = on; }
+
   // Record the products of the following steps (for the floor and its test).
   void set_recording(bool on) {
     log_.clear();
@@ -943,7 +947,8 @@ class Update {
     for (int64_t b = 0; b < B; ++b)
       for (int64_t j = 0; j < adim_; ++j) {
         const int64_t i = b * adim_ + j;
-        const float t = std::tanh((ab.o[i] + P[o.b + j]) * k[j]);
+        const float u = (ab.o[i] + P[o.b + j]) * k[j];
+        const float t = clip_ ? std::min(1.0f, std::max(-1.0f, u)) : std::tanh(u);
         ab.tanh[i] = t;
         ab.a[i] = of[j] + t * sc[j];
       }
@@ -1033,7 +1038,13 @@ class Update {
       for (int64_t j = 0; j < adim_; ++j) {
         const int64_t i = b * adim_ + j;
         const float t = oa_.tanh[i];
-        go_[i] = (ga_[i] * gain_[j]) * (1.0f - t * t);
+        if (clip_) {  // inverting gradients: (1 - u) / 2 up, (u + 1) / 2 down (fast_update)
+          const float u = (oa_.o[i] + n.P[o.b + j]) * k[j];
+          const float g = ga_[i] * gain_[j];
+          go_[i] = g * (g < 0.0f ? 1.0f - u : 1.0f + u) * 0.5f;
+        } else {
+          go_[i] = (ga_[i] * gain_[j]) * (1.0f - t * t);
+        }
         if (pen_ > 0.0f) {  // the head's parameters are unchanged until its Adam step below
           const float u = (oa_.o[i] + n.P[o.b + j]) * k[j];
           go_[i] += pen_2_b * u * k[j];
@@ -1108,6 +1119,7 @@ class Update {
   int64_t scratch_threads_ = 0;
   bool keep_grads_ = false;
   float pen_ = 0.0f;  // AgentConfig.preact_penalty
+  bool clip_ = false;  // AgentConfig.inverting_gradients
   bool recording_ = false;
   std::vector<Product> log_;
 };
@@ -1208,6 +1220,7 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
       .def("set_recording", &Update::set_recording)
       .def("set_keep_grads", &Update::set_keep_grads)
       .def("set_preact_penalty", &Update::set_preact_penalty)
+      .def("set_output_clip", &Update::set_output_clip)
       .def("products", &Update::products);
   m.def("time_gemm", &time_gemm, py::arg("ta"), py::arg("tb"), py::arg("m"), py::arg("n"),
         py::arg("k"), py::arg("lda"), py::arg("ldb"), py::arg("ldc"), py::arg("beta") = 0.0,
