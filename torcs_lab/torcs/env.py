@@ -324,7 +324,7 @@ class TorcsEnv(gym.Env):
         client = self._client
         if client is None or self._obs is None or self._done or self._sent:
             self._not_ready(call)
-        steer, accel, brake, gear = self._action(action)
+        steer, accel, brake, gear = self.command(action)
         msg = self._format(steer, accel, brake, gear, 0.0, 0, 0)
         # the hot path talks to the socket directly; the race sorts errors out
         try:
@@ -396,7 +396,11 @@ class TorcsEnv(gym.Env):
         finally:
             self._done = not self.race.running
 
-    def _action(self, action: Any) -> tuple[float, float, float, int]:
+    def command(self, action: Any) -> tuple[float, float, float, int]:
+        """The (steer, accel, brake, gear) that ``action`` sends to the car now: clipped to
+        the bounds, one pedal split, the steering limit at the last observed speed, the gear
+        chosen (what telemetry records as the command the car got). Raises ``ValueError``
+        for a malformed or non-finite action."""
         names = self._action_names
         n = len(names)
         try:

@@ -22,13 +22,11 @@ with the command it then gave.
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from torcs_lab.common.control import split_pedal, steer_scale
 from torcs_lab.db.telemetry import lap_numbers, normalise
 
 if TYPE_CHECKING:
@@ -54,28 +52,20 @@ class DriveRecorder:
 
     def __init__(self, env: Any):
         self.env = env
-        self._one_pedal = getattr(env, "pedals", "separate") == "one"
-        self._full_lock_kmh = getattr(env, "full_lock_kmh", None)
         self._rows: list[tuple[float, ...]] = []
 
     def __len__(self) -> int:
         return len(self._rows)
 
     def add(self, obs: dict[str, np.ndarray], action: Any, info: dict[str, Any]) -> None:
-        """The state ``obs`` (with its ``info``) and the ``action`` about to be sent."""
-        a = np.asarray(action, dtype=np.float64).ravel()
-        steer = min(1.0, max(-1.0, float(a[0])))
-        if self._one_pedal:  # [steer, pedal]: recorded as the accel and brake it gives
-            accel, brake = split_pedal(min(1.0, max(-1.0, float(a[1]))))
-        else:
-            accel = min(1.0, max(0.0, float(a[1])))
-            brake = min(1.0, max(0.0, float(a[2])))
-        pose = self.env.pose() if hasattr(self.env, "pose") else None
+        """The state ``obs`` (with its ``info``) and the ``action`` about to be sent, recorded
+        as the command the car gets (``env.command``: one pedal as its accel and brake, the
+        steer within the steering limit)."""
+        steer, accel, brake, _gear = self.env.command(action)
+        pose = self.env.pose()
         x, y, z, yaw = pose if pose is not None else (np.nan,) * 4
         cur, dfs, dr, spd, gear, tp, dmg, rpm = (
-            float(obs[k][0]) if k in obs else np.nan for k in _OBS)  # (stand-ins lack some)
-        if self._full_lock_kmh is not None and math.isfinite(spd):  # the steer the car got
-            steer *= steer_scale(spd, self._full_lock_kmh)
+            float(obs[k][0]) if k in obs else np.nan for k in _OBS)  # (a server may lack some)
         t = float(info.get("sim_time", np.nan)) if info else np.nan
         self._rows.append((t, cur, dfs, dr, x, y, z, yaw, spd, steer, accel, brake, gear,
                            tp, dmg, rpm))
