@@ -166,6 +166,24 @@ def test_report_experiment(workdir: Path) -> None:
     assert "'time' is not one of 'steps', 'episodes'" in res.stderr
 
 
+def test_report_draws_chosen_variants_under_their_own_name(filled: Path) -> None:
+    figs = filled / "results" / "figures"
+    res = invoke("report", "-f", "3", "-v", "five-tracks", "--name", "five-only")
+    assert res.stdout.splitlines()[0] == (f"five-only: {figs / 'five-only.png'}, "
+                                          f"{figs / 'five-only.pdf'}")
+    assert (figs / "five-only.png").stat().st_size > 1000 and not (figs / "figure3.png").exists()
+    assert "one-track" not in res.stderr  # its runs are not missing: they are left out
+    # the evaluation table lists the drawn runs only (run1, evaluated, is one-track's)
+    assert "figure3: evaluations" not in res.stdout
+    res = invoke("report", "-f", "3", "-v", "five-track", code=1)
+    assert ("experiment 'single-vs-multi-track' has no variant 'five-track'; it has: "
+            "one-track, five-tracks") in res.stderr
+    res = invoke("report", "--all", "-v", "five-tracks", code=2)
+    assert "--variant and --name draw one figure" in res.stderr
+    res = invoke("report", "-f", "3", "--name", "sub/x", code=2)
+    assert "--name 'sub/x': a file name without folders or extension" in res.stderr
+
+
 def test_report_warns_when_the_file_lacks_the_experiment(workdir: Path) -> None:
     invoke("run", "quickstart")
     other = workdir / "other.toml"

@@ -302,6 +302,14 @@ def report_cmd(
     out_dir: Path = typer.Option(
         None, "--out-dir", metavar="DIR", help="Where PNG/PDF go (default results/figures)."
     ),
+    variants: list[str] = typer.Option(
+        None, "--variant", "-v", metavar="VARIANT",
+        help="Draw only this variant (repeat for several; in the order given). With "
+             "--experiment or --figure."),
+    name: str = typer.Option(
+        None, "--name", metavar="STEM",
+        help="The files' name without extension (default: figureN or the experiment's "
+             "name; with --variant give one, e.g. beyond-ablation, to keep the full figure)."),
     experiments: Path = experiments_option(),
     db: str = db_option(),
 ) -> None:
@@ -316,6 +324,11 @@ def report_cmd(
 
     if sum([figure is not None, all_, experiment is not None]) != 1:
         raise fail("give exactly one of --figure N, --all, --experiment EXP")
+    if all_ and (variants or name):
+        raise fail("--variant and --name draw one figure: give --figure N or --experiment EXP")
+    if name is not None and (not name.strip() or "/" in name or name.startswith(".")):
+        raise fail(f"--name {name!r}: a file name without folders or extension, e.g. "
+                   "beyond-ablation")
     outlines = None
     if experiments.exists():
         outlines = load_experiments_file(experiments, check_tracks=False).outlines()
@@ -330,7 +343,8 @@ def report_cmd(
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 rep = figure_for(engine, target.experiment, outline=target.outline,
-                                 figure=target.figure, x=x, window=window, out_dir=out_dir)
+                                 figure=target.figure, x=x, window=window, out_dir=out_dir,
+                                 variants=variants or None, name=name)
         except ValueError as ex:
             warn(str(ex))
             failures += 1

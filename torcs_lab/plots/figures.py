@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import textwrap
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -129,11 +130,13 @@ def figure_data(
     x: XAxis = "steps",
     window: int = 20,
     stacked: bool = False,
+    variants: Sequence[str] | None = None,
 ) -> FigureData:
     """The data of ``experiment``'s figure: per (variant, seed) the newest run with
     episodes (preferring done ones; ``selection.choose_runs``). ``expected`` (variant, seed)
     pairs, from experiments.toml, are checked: those without a done run are listed in
-    ``missing`` (``selection.missing_runs``)."""
+    ``missing`` (``selection.missing_runs``). ``variants``: only these, in this order (a
+    name neither ``expected`` nor the database knows raises ``ValueError``)."""
     labels = labels or {}
     with Session(engine) as s:
         rows = s.execute(
@@ -142,11 +145,21 @@ def figure_data(
             .where(ExperimentRow.name == experiment)
             .order_by(Run.id)
         ).all()
+    if variants is not None:
+        known = list(dict.fromkeys([v for v, _ in expected or []] + [r.variant for r in rows]))
+        unknown = [v for v in variants if v not in known]
+        if unknown:
+            raise ValueError(f"experiment {experiment!r} has no variant "
+                             f"{', '.join(map(repr, unknown))}; it has: {', '.join(known)}")
+        rows = [r for r in rows if r.variant in variants]
+        expected = sorted((e for e in expected or [] if e[0] in variants),
+                          key=lambda e: (list(variants).index(e[0]), e[1]))
     have_eps = {r.id for r in rows if r.n_episodes}
     runs = [(r.id, r.variant, r.seed, r.status) for r in rows]
     chosen = choose_runs(runs, have_eps)
     missing = missing_runs(expected or [], chosen, runs)
-    order = list(dict.fromkeys([v for v, _ in expected or []] + [k[0] for k in chosen]))
+    order = list(variants) if variants is not None else \
+        list(dict.fromkeys([v for v, _ in expected or []] + [k[0] for k in chosen]))
     shown = [(rid, v, labels.get(v, v), seed) for (v, seed), (rid, _) in chosen.items()]
     raw = _frame(engine, shown, x, window)
     fd = FigureData(title or experiment, x, raw, _summary(raw), missing, stacked, order)

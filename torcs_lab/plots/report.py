@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -55,11 +56,15 @@ def figure_for(
     x: XAxis = "steps",
     window: int = 20,
     out_dir: Path | None = None,
+    variants: Sequence[str] | None = None,
+    name: str | None = None,
 ) -> Report:
     """Draw and save the figure of ``experiment`` (the paper's Figure ``figure`` if set).
 
     ``outline`` (from the experiments file) gives the variant labels, the description and
-    the runs to expect; without it no run can be reported missing.
+    the runs to expect; without it no run can be reported missing. ``variants``: draw only
+    these (in this order). ``name``: the files' stem (default ``figureN``, or the
+    experiment's name).
     """
     spec = FIGURES.get(figure) if figure is not None else None
     description = outline.description if outline is not None else ""
@@ -76,7 +81,9 @@ def figure_for(
         x=x,
         window=window,
         stacked=stacked,
+        variants=variants,
     )
+    stem = name or stem
     below = None
     if not fd.raw.empty:
         from torcs_lab.plots.heldout import draw_heldout, heldout_curve_data
