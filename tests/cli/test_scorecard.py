@@ -43,6 +43,21 @@ def test_scorecard_rows_of_figure_3(paper_db: str) -> None:
     assert "| 5 tracks | 3 | 1 of 3 | 0/5, 0/5, 4/5 |" in md.output
 
 
+def test_scorecard_rows_of_chosen_variants_in_the_order_given(paper_db: str) -> None:
+    res = CliRunner().invoke(app, ["scorecard", "single-vs-multi-track", "--json",
+                                   "-v", "five-tracks", "-v", "one-track", "--db", paper_db])
+    assert res.exit_code == 0, res.output
+    assert [r["variant"] for r in json.loads(res.output)] == ["five-tracks", "one-track"]
+    res = CliRunner().invoke(app, ["scorecard", "single-vs-multi-track", "--json",
+                                   "-v", "one-track", "--db", paper_db])
+    assert [r["variant"] for r in json.loads(res.output)] == ["one-track"]
+    res = CliRunner().invoke(app, ["scorecard", "single-vs-multi-track", "-v", "six-tracks",
+                                   "--db", paper_db])
+    assert res.exit_code != 0
+    assert "no finished run of variant 'six-tracks' in single-vs-multi-track" in res.output
+    assert "variants with one: one-track, five-tracks" in res.output
+
+
 def test_scorecard_of_an_experiment_without_runs_says_so(paper_db: str) -> None:
     res = CliRunner().invoke(app, ["scorecard", "no-such-experiment", "--db", paper_db])
     assert res.exit_code != 0

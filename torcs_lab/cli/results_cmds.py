@@ -423,6 +423,10 @@ def scorecard_cmd(
         help="Which agent of each seed: the final one, or the one at the evaluation mark "
         "that drove the training tracks best (the eval-best checkpoint; chosen without "
         "looking at the held-out tracks)."),
+    variants: list[str] = typer.Option(
+        None, "--variant", "-v", metavar="VARIANT",
+        help="Only this variant's rows (repeat for several; in the order given), e.g. a "
+             "recipe and its ablation."),
     experiments: Path = experiments_option(),
     db: str = db_option(),
 ) -> None:
@@ -444,7 +448,11 @@ def scorecard_cmd(
         labels = {(name, v): label for name in experiment_names if name in outlines
                   for v, label in outlines[name].labels.items()}
     engine = open_db(db, write=False)
-    rows = scorecard(engine, experiment_names, labels, pick=pick)  # type: ignore[arg-type]
+    try:
+        rows = scorecard(engine, experiment_names, labels, pick=pick,  # type: ignore[arg-type]
+                         variants=variants or None)
+    except ValueError as e:
+        raise fail(str(e)) from None
     if not rows:
         raise fail(f"no finished run of {', '.join(experiment_names)} in {db}")
     if as_json:

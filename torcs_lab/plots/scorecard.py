@@ -104,13 +104,24 @@ def _picked_step(v: object, train: set[str], pick: str) -> object:
 
 def scorecard(engine: Engine, experiments: Sequence[str],
               labels: dict[tuple[str, str], str] | None = None,
-              pick: Pick = "final") -> list[VariantScore]:
+              pick: Pick = "final", variants: Sequence[str] | None = None
+              ) -> list[VariantScore]:
     """The rows of ``experiments``' variants (in the order runs were created), from their
     finished runs; ``labels`` names variants (default: the variant's name); ``pick``: which
-    agent of each seed (module docstring)."""
+    agent of each seed (module docstring); ``variants``: only these rows, in this order (a
+    name without a finished run raises ``ValueError``)."""
     if pick not in PICKS:
         raise ValueError(f"pick = {pick!r}; allowed: {', '.join(PICKS)}")
     runs = [r for r in list_runs(engine, status="done") if r.experiment in experiments]
+    order: dict[str, int] = {}
+    if variants is not None:
+        known = list(dict.fromkeys(r.variant for r in runs))
+        unknown = [v for v in variants if v not in known]
+        if unknown:
+            raise ValueError(f"no finished run of variant {', '.join(map(repr, unknown))} in "
+                             f"{', '.join(experiments)}; variants with one: {', '.join(known)}")
+        order = {v: i for i, v in enumerate(variants)}
+        runs = [r for r in runs if r.variant in order]
     ev = evaluations_frame(engine, [r.id for r in runs])
     ev = ev[ev["step"].notna()]
     best: dict[tuple[str, str], float | None] = {}
@@ -119,8 +130,8 @@ def scorecard(engine: Engine, experiments: Sequence[str],
     budgets: dict[tuple[str, str], set[int]] = {}
     for r in runs:
         budgets.setdefault((r.experiment, r.variant), set()).add(r.steps)
-    for r in sorted(runs, key=lambda r: (list(experiments).index(r.experiment), r.steps,
-                                         r.id)):
+    for r in sorted(runs, key=lambda r: (order.get(r.variant, 0),
+                                         list(experiments).index(r.experiment), r.steps, r.id)):
         key = (r.experiment, r.variant)
         label = (labels or {}).get(key, r.variant)
         if len(budgets[key]) > 1:
