@@ -81,3 +81,54 @@ def test_quickstart_runs_on_real_torcs(workdir: Path, monkeypatch: pytest.Monkey
     res = runner.invoke(app, ["drive", "--agent", str(workdir / "nope.pt"), "--track",
                               "e-track-3"])
     assert res.exit_code == 2 and "no such file" in res.stderr
+
+
+@pytest.mark.skipif(_torcs_missing() is not None, reason=f"real TORCS: {_torcs_missing()}")
+def test_extend_continues_a_finished_run_on_real_torcs(workdir: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    """`extend run1 --steps 1000`: a new run with run1's history and checkpoints, which
+    `run --steps 1000` (the same config) trains on from step 500; run1 stays as it was."""
+    from torcs_lab.experiments.loader import load_experiments
+
+    monkeypatch.delenv("TORCS_LAB_TRAINER")
+    runner = CliRunner()
+    shipped = str(REPO_ROOT / "experiments.toml")
+
+    def cli(*args: str, code: int = 0) -> str:
+        res = runner.invoke(app, list(args))
+        assert res.exit_code == code, (res.output, res.exception)
+        return res.output
+
+    cli("run", "quickstart", "--experiments", shipped, "--steps", "500")
+    engine = db.open_engine()
+    before = db.episodes_frame(engine, [1])
+    out = cli("extend", "run1", "--steps", "1000")
+    assert "run2: run1 from step 500 to 1,000, queued to resume" in out
+    run2 = db.get_run(engine, "run2")
+    fresh = load_experiments(Path(shipped)).get("quickstart").runs(steps=1000)[0].config
+    assert run2.status == "queued" and run2.config_hash == fresh.config_hash()
+    assert run2.note == "extends run1 from step 500" and run2.steps_done == 500
+    copied = db.episodes_frame(engine, [2])
+    assert copied.drop(columns="run_id").equals(before.drop(columns="run_id"))
+    state = json.loads((run2.checkpoint_dir / "latest.state.json").read_text())
+    assert state["config_hash"] == fresh.config_hash() and state["global_step"] == 500
+    # again: the run is there; too few steps, unknown runs: said, nothing made
+    assert "run2: run1 from step 500 to 1,000, already there (queued)" in cli(
+        "extend", "run1", "--steps", "1000")
+    out = cli("extend", "run1", "run9", "--steps", "400", code=1)
+    assert "--steps 400: run1 already has 500 steps; give more" in out
+    assert "no run run9 in the database" in out
+    assert "run2 is queued: only a finished run can be extended" in cli(
+        "extend", "run2", "--steps", "2000", code=1)
+
+    cli("run", "quickstart", "--experiments", shipped, "--steps", "1000")
+    assert [r.name for r in db.list_runs(engine)] == ["run1", "run2"]
+    run2 = db.get_run(engine, "run2")
+    assert run2.status == "done" and run2.steps_done == 1000, run2.error
+    after = db.episodes_frame(engine, [2])
+    assert after["length"].sum() == 1000 and len(after) > len(before)
+    assert after.head(len(before)).drop(columns="run_id").equals(before.drop(columns="run_id"))
+    assert {e.step for e in db.evaluations_of(engine, 2)} == {500, 1000}
+    run1 = db.get_run(engine, "run1")
+    assert run1.status == "done" and run1.steps == 500 and len(db.episodes_frame(engine, [1])) \
+        == len(before)

@@ -447,8 +447,43 @@ def cancel_cmd(run: str = run_argument(), db: str = db_option()) -> None:
     console.print(f"run{rid}: {what}")
 
 
+def extend_cmd(
+    runs: list[str] = typer.Argument(..., metavar="RUN...", help="Finished runs, e.g. run12."),
+    steps: int = typer.Option(..., "--steps", min=2, help="The new step budget (more than "
+                              "the run's)."),
+    db: str = db_option(),
+) -> None:
+    """Continue finished runs to a larger step budget, each as a new run: the old config at
+    the new budget, the old run's episodes and evaluations, and its checkpoints (replay
+    included), queued to resume where the old run ended. The old run stays as it was.
+
+    Train the new runs with `torcs-lab worker`, or `torcs-lab run EXPERIMENT --steps N`
+    (the same config: it trains them instead of starting over). The one difference from a
+    fresh run of N steps: the old run cut its last episode at its end.
+    """
+    from torcs_lab.db import RunNotFoundError
+    from torcs_lab.experiments.extend import ExtendError, extend_run
+
+    engine = open_db(db)
+    failed = 0
+    for ref in runs:
+        try:
+            ext = extend_run(engine, ref, steps)
+        except (ExtendError, RunNotFoundError) as e:
+            fail(str(e))  # printed; the other runs are extended all the same
+            failed += 1
+            continue
+        what = ("queued to resume: train it with `torcs-lab worker`" if ext.made
+                else f"already there ({ext.status})")
+        console.print(f"run{ext.run_id}: run{ext.source_id} from step {ext.from_step:,} to "
+                      f"{ext.steps:,}, {what}", highlight=False)
+    if failed:
+        raise typer.Exit(1)
+
+
 def register(app: typer.Typer) -> None:
     app.command("run")(run_cmd)
     app.command("queue")(queue_cmd)
     app.command("worker")(worker_cmd)
+    app.command("extend")(extend_cmd)
     app.command("cancel")(cancel_cmd)
