@@ -20,7 +20,7 @@ def test_every_command_is_listed() -> None:
         "baseline", "bench", "bench cluster", "bench db", "bench env", "bench inputs",
         "bench learn", "bench train", "bench update",
         "cancel", "claims", "compare", "db", "db upgrade", "doctor", "drive", "evaluate", "export",
-        "export-agent", "lap", "queue", "scorecard",
+        "export-agent", "extend", "lap", "queue", "scorecard",
         "report", "run", "runs", "show", "torcs", "torcs serve", "tracks", "tune", "worker",
     ])
 
