@@ -2,7 +2,8 @@
 
 A run of ``steps`` S that is done continues to S' > S as a new run: its config is the old
 one at the new budget (``RunConfig.scaled_to``: the config a fresh run of S' steps has),
-its history (episodes, periodic evaluations) is copied from the old run, its checkpoint
+its history (episodes, periodic evaluations; not a recorded evaluation lap's telemetry,
+which ``lap`` can record again from the checkpoint) is copied from the old run, its checkpoint
 folder starts with copies of the old run's checkpoints (``latest`` with the replay
 buffer, ``best``, ``eval-best``), rewritten to name the new run, and it is queued to
 resume from step S. The old run stays as it was.
