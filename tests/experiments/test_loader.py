@@ -206,6 +206,33 @@ seeds = ["a"]
     assert any("list of integers" in m and ":5:" in m for m in msgs)
 
 
+def test_default_variants_are_what_runs_without_a_variant(tmp_path: Path) -> None:
+    p = _write(tmp_path, """
+[experiments.e]
+steps = 100
+default_variants = ["recipe"]
+[experiments.e.variants.recipe]
+[experiments.e.variants.ablated]
+reward.center = 0.0
+""")
+    e = load_experiments(p, check_tracks=False).get("e")
+    assert [r.variant for r in e.runs()] == ["recipe"]
+    assert [r.variant for r in e.runs(variants=["ablated"])] == ["ablated"]
+    assert [v for v, _ in e.outline().expected_runs] == ["recipe", "ablated"]  # the figure's
+    bad = _write(tmp_path, """
+[experiments.e]
+default_variants = ["recipe", "nope"]
+[experiments.e.variants.recipe]
+[experiments.f]
+default_variants = "recipe"
+""")
+    msgs = [str(pr) for pr in _problems(bad)]
+    assert any("default_variants names 'nope', which is not a variant; variants: recipe" in m
+               and ":3:" in m for m in msgs), msgs
+    assert any("default_variants must be a non-empty list of variant names" in m
+               for m in msgs), msgs
+
+
 def test_toml_syntax_error_has_line(tmp_path: Path) -> None:
     p = _write(tmp_path, "[experiments.e]\nsteps = = 3\n")
     (pr,) = _problems(p)

@@ -6,7 +6,8 @@ File layout::
     steps = 5_000_000
     seeds = [0]
 
-    [experiments.NAME]              # meta: description, figure, seeds; else RunConfig fields
+    [experiments.NAME]              # meta: description, figure, seeds, default_variants;
+                                    # else RunConfig fields
     description = "..."
     figure = 3
     tracks = ["g-track-1"]
@@ -48,7 +49,7 @@ from torcs_lab.experiments.study import StudyError, StudySpec, parse_study
 DEFAULT_EXPERIMENTS_FILE = Path("experiments.toml")
 
 DEFAULTS_META = {"seeds"}
-EXPERIMENT_META = {"description", "figure", "seeds", "variants", "tune"}
+EXPERIMENT_META = {"description", "figure", "seeds", "variants", "tune", "default_variants"}
 VARIANT_META = {"label", "description", "seeds"}
 DEFAULT_VARIANT = "default"
 
@@ -87,6 +88,8 @@ class Experiment:
     figure: int | None
     variants: dict[str, Variant]
     study: StudySpec | None = None  # its [experiments.NAME.tune] table (torcs-lab tune)
+    # what `run`/`queue` train without --variant (the file's default_variants; all if empty)
+    default_variants: tuple[str, ...] = ()
 
     def runs(
         self,
@@ -94,9 +97,10 @@ class Experiment:
         seeds: list[int] | None = None,
         steps: int | None = None,
     ) -> list[PlannedRun]:
-        """The runs of this experiment: variants (all, or those named) x seeds (the file's,
-        or ``seeds``). ``steps`` scales every run down (or up); the run's note says so."""
-        names = variants if variants else list(self.variants)
+        """The runs of this experiment: variants (those named, else the file's
+        ``default_variants``, else all) x seeds (the file's, or ``seeds``). ``steps`` scales
+        every run down (or up); the run's note says so."""
+        names = variants if variants else list(self.default_variants or self.variants)
         unknown = [v for v in names if v not in self.variants]
         if unknown:
             raise ValueError(
@@ -125,7 +129,7 @@ class Experiment:
             description=self.description,
             figure=self.figure,
             labels={v.name: v.label for v in self.variants.values()},
-            expected_runs=[(r.variant, r.seed) for r in self.runs()],
+            expected_runs=[(r.variant, r.seed) for r in self.runs(list(self.variants))],
         )
 
 
@@ -393,7 +397,21 @@ def load_experiments(
                         problem(msg, (*etable, "tune", "space"), (key[1],), ename)
                     else:
                         problem(msg, (*etable, "tune"), key, ename)
-        result.experiments[ename] = Experiment(ename, description, figure, variants, study)
+        defaults_run: tuple[str, ...] = ()
+        if "default_variants" in edata:
+            dv = edata["default_variants"]
+            if not (isinstance(dv, list) and dv and all(isinstance(v, str) for v in dv)):
+                problem("default_variants must be a non-empty list of variant names",
+                        etable, ("default_variants",), ename)
+            else:
+                unknown = [v for v in dv if v not in raw_variants]
+                if unknown:
+                    problem(f"default_variants names {', '.join(map(repr, unknown))}, which "
+                            f"is not a variant; variants: {', '.join(raw_variants)}",
+                            etable, ("default_variants",), ename)
+                defaults_run = tuple(v for v in dv if v in variants)
+        result.experiments[ename] = Experiment(ename, description, figure, variants, study,
+                                               defaults_run)
     if problems:
         raise ConfigError(problems)
     return result
