@@ -214,10 +214,10 @@ class FusedDDPGUpdate:
         self._out_gain = (actor.out_scale * actor.out_k).detach()
         # AgentConfig.inverting_gradients: every output clipped (one kind for all: the agent
         # sends actors with both kinds to the autograd update)
-        if actor._clip_any and not actor._clip_all:
+        if actor.clip_any and not actor.clip_all:
             raise ValueError("the fused update bounds every output the same way: all clip or "
                              "none")
-        self.clip = actor._clip_all
+        self.clip = actor.clip_all
         self._layers = {id(m): self._actor_layers(m, activation) for m in (actor, actor_target)}
         self._rest = {id(m): self._critic_rest(m) for m in (critic, critic_target)}
         self._native = self._make_native(backend)

@@ -126,8 +126,8 @@ class Actor(nn.Module):
         self.register_buffer("out_scale", scale)
         self.register_buffer("out_offset", offset)
         clip = [kind == "clip" for kind in action_kinds]
-        self._clip_all = all(clip)
-        self._clip_any = any(clip)
+        self.clip_all = all(clip)
+        self.clip_any = any(clip)
         self.register_buffer("out_clip", torch.tensor(clip, dtype=torch.bool), persistent=False)
 
     def pre_activation(self, obs: torch.Tensor) -> torch.Tensor:
@@ -137,9 +137,9 @@ class Actor(nn.Module):
 
     def bound(self, u: torch.Tensor) -> torch.Tensor:
         """The action of pre-activation ``u``."""
-        if not self._clip_any:
+        if not self.clip_any:
             t = torch.tanh(u)
-        elif self._clip_all:
+        elif self.clip_all:
             t = InvertingClip.apply(u)
         else:
             t = torch.where(self.out_clip, InvertingClip.apply(u), torch.tanh(u))
