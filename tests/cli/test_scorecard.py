@@ -53,14 +53,14 @@ def test_scorecard_rows_of_chosen_variants_in_the_order_given(paper_db: str) -> 
     assert [r["variant"] for r in json.loads(res.output)] == ["one-track"]
     res = CliRunner().invoke(app, ["scorecard", "single-vs-multi-track", "-v", "six-tracks",
                                    "--db", paper_db])
-    assert res.exit_code != 0
+    assert res.exit_code == 2
     assert "no finished run of variant 'six-tracks' in single-vs-multi-track" in res.output
     assert "variants with one: one-track, five-tracks" in res.output
 
 
 def test_scorecard_of_an_experiment_without_runs_says_so(paper_db: str) -> None:
     res = CliRunner().invoke(app, ["scorecard", "no-such-experiment", "--db", paper_db])
-    assert res.exit_code != 0
+    assert res.exit_code == 2
     assert "no finished run of no-such-experiment" in res.output
 
 
@@ -129,3 +129,19 @@ def test_per_seed_columns_list_the_seeds_in_order_not_the_runs(tmp_path: Path) -
     line = next(x for x in md.output.splitlines() if x.startswith("| recipe - early end |"))
     # seed 1 lapped all 5 training tracks at 31,641 steps
     assert "| 1/5, 5/5, 1/5 |" in line and "76,362, 31,641, 76,982 |" in line
+
+
+def test_steps_keeps_the_runs_of_one_budget(tmp_path: Path) -> None:
+    beyond = Path(__file__).parents[2] / "results" / "beyond" / "torcs-lab.db"
+    shutil.copy(beyond, tmp_path / "beyond.db")
+    db = f"sqlite:///{tmp_path / 'beyond.db'}"
+    res = CliRunner().invoke(app, ["scorecard", "beyond", "--json", "--steps", "300000",
+                                   "-v", "unscaled-one-pedal", "--db", db])
+    assert res.exit_code == 0, res.output
+    (row,) = json.loads(res.output)
+    assert {s["steps"] for s in row["runs"]} == {300_000}
+    assert "steps" not in row["label"]  # one budget shown: the label needs no budget
+    res = CliRunner().invoke(app, ["scorecard", "beyond", "--steps", "1234", "--db", db])
+    assert res.exit_code == 2
+    assert "no finished run of beyond has a budget of 1,234 steps" in res.output
+    assert "150,000" in res.output and "300,000" in res.output

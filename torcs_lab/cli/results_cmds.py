@@ -427,6 +427,9 @@ def scorecard_cmd(
         None, "--variant", "-v", metavar="VARIANT",
         help="Only this variant's rows (repeat for several; in the order given), e.g. a "
              "recipe and its ablation."),
+    steps: int = typer.Option(
+        None, "--steps", min=1, metavar="N",
+        help="Only runs of this step budget (default: every budget, a row each)."),
     experiments: Path = experiments_option(),
     db: str = db_option(),
 ) -> None:
@@ -450,7 +453,7 @@ def scorecard_cmd(
     engine = open_db(db, write=False)
     try:
         rows = scorecard(engine, experiment_names, labels, pick=pick,  # type: ignore[arg-type]
-                         variants=variants or None)
+                         variants=variants or None, steps=steps)
     except ValueError as e:
         raise fail(str(e)) from None
     if not rows:

@@ -104,15 +104,23 @@ def _picked_step(v: object, train: set[str], pick: str) -> object:
 
 def scorecard(engine: Engine, experiments: Sequence[str],
               labels: dict[tuple[str, str], str] | None = None,
-              pick: Pick = "final", variants: Sequence[str] | None = None
-              ) -> list[VariantScore]:
+              pick: Pick = "final", variants: Sequence[str] | None = None,
+              steps: int | None = None) -> list[VariantScore]:
     """The rows of ``experiments``' variants (in the order runs were created), from their
     finished runs; ``labels`` names variants (default: the variant's name); ``pick``: which
     agent of each seed (module docstring); ``variants``: only these rows, in this order (a
-    name without a finished run raises ``ValueError``)."""
+    name without a finished run raises ``ValueError``); ``steps``: only runs of this step
+    budget (an ablation run at one budget beside earlier rows at another)."""
     if pick not in PICKS:
         raise ValueError(f"pick = {pick!r}; allowed: {', '.join(PICKS)}")
     runs = [r for r in list_runs(engine, status="done") if r.experiment in experiments]
+    if steps is not None:
+        budgets_found = sorted({r.steps for r in runs})
+        runs = [r for r in runs if r.steps == steps]
+        if not runs:
+            raise ValueError(f"no finished run of {', '.join(experiments)} has a budget of "
+                             f"{steps:,} steps; budgets with one: "
+                             f"{', '.join(f'{b:,}' for b in budgets_found) or 'none'}")
     order: dict[str, int] = {}
     if variants is not None:
         known = list(dict.fromkeys(r.variant for r in runs))
