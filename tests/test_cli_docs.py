@@ -64,7 +64,7 @@ def test_top_level_help_lists_every_command() -> None:
     assert sorted(shown) == sorted([
         "run", "queue", "worker", "runs", "show", "compare", "report", "export", "cancel",
         "claims", "db", "tracks", "torcs", "doctor", "evaluate", "baseline", "drive",
-        "export-agent", "lap", "bench", "tune", "scorecard"])
+        "export-agent", "lap", "bench", "tune", "scorecard", "extend"])
 
 
 def _readme_commands() -> list[list[str]]:

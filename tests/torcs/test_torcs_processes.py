@@ -46,7 +46,7 @@ def test_torcs_dies_with_its_python_process(sig: signal.Signals) -> None:
     try:
         assert alive(torcs_pid)
         os.kill(holder.pid, sig)
-        holder.wait(timeout=10)
+        holder.wait(timeout=30)  # interpreter teardown (torch) is slow on a loaded machine
         assert _gone_within(torcs_pid, 5), f"torcs-bin {torcs_pid} survived {sig.name}"
     finally:
         if holder.poll() is None:
