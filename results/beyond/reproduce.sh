@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
-# The beyond-the-paper runs of results/beyond/torcs-lab.db, at 150,000 steps per run (half
-# of experiments.toml's 300,000; --steps scales the evaluation interval with it), one or
-# two at a time on a 2-core machine: 2026-12-15 (Intel Xeon) runs 1-8, 2026-12-16 (AMD EPYC
-# Zen 1) runs 9-40 (25-34 at the full 300,000), 2026-12-17 (AMD EPYC family 23 model 49, Zen 2 by its model number) runs 41 on. Then the yardstick, the figure, the tables
-# and the agents.
+# The beyond-the-paper runs of results/beyond/torcs-lab.db, mostly at 150,000 steps per run
+# (half of experiments.toml's 300,000; --steps scales the evaluation interval with it), one
+# or two at a time on a 2-core machine: 2026-12-15 (Intel Xeon) runs 1-8, 2026-12-16 (AMD
+# EPYC Zen 1) runs 9-40 (25-34 at the full 300,000), 2026-12-17 (AMD EPYC family 23 model
+# 49, Zen 2 by its model number) runs 41-68, 2026-12-20 (AMD EPYC family 26) runs 69 on: the
+# final recipe and its ablation, at 300,000 from run 73. Then the yardstick, the figures, the
+# tables and the agents.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 DB=sqlite:///results/beyond/torcs-lab.db
@@ -37,13 +39,31 @@ run --variant unscaled-5step --variant one-pedal-5step --seeds 0,1,2   # runs 55
 run --variant unscaled-5step-preact --seeds 2,0                        # runs 61-62, 150k
 run --variant unscaled-5step --seeds 3,4                               # runs 63-64, 150k
 run --variant unscaled-one-pedal-5step --seeds 3,4                     # runs 65-66, 150k
-# still to run: seed 1 of unscaled-5step-preact; the 5-step rows at 300k and their other
-# ablation rows (- early end, - 10 Hz); every other row at 300k
+run --variant unscaled-5step-no-early-end --variant unscaled-5step-50hz --seeds 0   # runs 67-68
+# 2026-12-20 (AMD EPYC family 26): the final recipe and its ablation. Runs 69-72 at 150k
+# (the recipe's seeds 1, 0, 2 and unscaled-invert seed 0), then everything at the full
+# 300,000 steps (experiments.toml's budget), two at a time
+run --variant unscaled-5step-invert --seeds 1,0,2 && run --variant unscaled-invert --seeds 0
+torcs-lab run beyond --seeds 0,1,2 --workers 2 --db "$DB"      # the final recipe, runs 73-75
+for s in 0 1 2; do                                             # its ablation, runs 76 on
+  torcs-lab run beyond --variant unscaled-5step --variant unscaled-invert \
+    --variant scaled-5step-invert --variant unscaled-5step-invert-no-early-end \
+    --variant unscaled-5step-invert-50hz --seeds "$s" --workers 2 --db "$DB"
+done
 torcs-lab baseline --driver berniw,inferno --laps 2 --db "$DB" \
   --tracks g-track-1,forza,aalborg,alpine-1,wheel-1,g-track-2,e-track-3,ruudskogen,street-1
 torcs-lab report --experiment beyond --db "$DB" --out-dir results/beyond
 torcs-lab scorecard beyond --db "$DB"
 torcs-lab scorecard beyond --pick train-best --db "$DB"
+ABLATION="-v unscaled-5step-invert -v unscaled-5step -v unscaled-invert -v scaled-5step-invert
+  -v unscaled-5step-invert-no-early-end -v unscaled-5step-invert-50hz"
+# shellcheck disable=SC2086
+torcs-lab report --experiment beyond $ABLATION --name beyond-ablation --db "$DB" \
+  --out-dir results/beyond
+# shellcheck disable=SC2086
+torcs-lab scorecard beyond --steps 300000 $ABLATION --db "$DB"
+# shellcheck disable=SC2086
+torcs-lab scorecard beyond --steps 300000 $ABLATION --pick train-best --db "$DB"
 # each run's final agent as a small file; the run names are those of the committed
 # database (a fresh database numbers them as this script runs them)
 for spec in run1:recipe-s0 run5:recipe-s1 run7:recipe-s2 run4:td3-s0 run6:brake-noise-s0 \
@@ -76,4 +96,11 @@ for a in one-pedal-demo-s0 unscaled-one-pedal-s2 unscaled-one-pedal-300k-s2 \
          unscaled-5step-s0 unscaled-5step-s1; do
   torcs-lab drive --agent "results/beyond/$a.agent.pt" --track "$UNNAMED" --json --db "$DB" \
     > "results/beyond/$a-unnamed-road-tracks.jsonl"
+done
+# the final recipe: each seed's eval-best agent, and its drive on those 11 tracks
+for spec in run73:final-recipe-s0 run74:final-recipe-s1 run75:final-recipe-s2; do
+  torcs-lab export-agent "${spec%%:*}" --checkpoint eval-best --db "$DB" \
+    -o "results/beyond/${spec##*:}.agent.pt"
+  torcs-lab drive --agent "results/beyond/${spec##*:}.agent.pt" --track "$UNNAMED" --json \
+    --db "$DB" > "results/beyond/${spec##*:}-unnamed-road-tracks.jsonl"
 done
