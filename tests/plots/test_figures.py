@@ -135,3 +135,20 @@ def test_a_long_legend_goes_in_two_columns_and_the_figure_grows() -> None:
     assert columns == 2
     assert extra == pytest.approx(7 * 0.22)
     assert legend_layout(15)[1] > extra
+
+
+def test_steps_keeps_one_budget_of_a_variant_run_at_several(tmp_path: Path) -> None:
+    """beyond's unscaled-5step ran seeds 0-4 at 150,000 steps, then seeds 0-2 at 300,000."""
+    import shutil
+
+    shutil.copy(Path(__file__).parents[2] / "results" / "beyond" / "torcs-lab.db",
+                tmp_path / "beyond.db")
+    engine = db.open_engine(f"sqlite:///{tmp_path / 'beyond.db'}")
+    budgets = {r.id: r.steps for r in db.list_runs(engine) if r.variant == "unscaled-5step"}
+    assert {150_000, 300_000} <= set(budgets.values())
+    for steps in (150_000, 300_000):
+        fd = figure_data(engine, "beyond", variants=["unscaled-5step"], steps=steps)
+        drawn = set(fd.raw["run_id"].unique())
+        assert drawn and all(budgets[i] == steps for i in drawn)
+    mixed = set(figure_data(engine, "beyond", variants=["unscaled-5step"]).raw["run_id"])
+    assert {budgets[i] for i in mixed} == {150_000, 300_000}  # the newest of each seed

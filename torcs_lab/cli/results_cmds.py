@@ -310,6 +310,10 @@ def report_cmd(
         None, "--name", metavar="STEM",
         help="The files' name without extension (default: figureN or the experiment's "
              "name; with --variant give one, e.g. beyond-ablation, to keep the full figure)."),
+    steps: int = typer.Option(
+        None, "--steps", min=1, metavar="N",
+        help="Only runs of this step budget (default: the newest run of each variant and "
+             "seed, whatever its budget)."),
     experiments: Path = experiments_option(),
     db: str = db_option(),
 ) -> None:
@@ -344,7 +348,7 @@ def report_cmd(
                 warnings.simplefilter("ignore")
                 rep = figure_for(engine, target.experiment, outline=target.outline,
                                  figure=target.figure, x=x, window=window, out_dir=out_dir,
-                                 variants=variants or None, name=name)
+                                 variants=variants or None, name=name, steps=steps)
         except ValueError as ex:
             warn(str(ex))
             failures += 1

@@ -131,20 +131,24 @@ def figure_data(
     window: int = 20,
     stacked: bool = False,
     variants: Sequence[str] | None = None,
+    steps: int | None = None,
 ) -> FigureData:
     """The data of ``experiment``'s figure: per (variant, seed) the newest run with
     episodes (preferring done ones; ``selection.choose_runs``). ``expected`` (variant, seed)
     pairs, from experiments.toml, are checked: those without a done run are listed in
     ``missing`` (``selection.missing_runs``). ``variants``: only these, in this order (a
-    name neither ``expected`` nor the database knows raises ``ValueError``)."""
+    name neither ``expected`` nor the database knows raises ``ValueError``). ``steps``:
+    only runs of this step budget, so that a row is not a mix of budgets."""
     labels = labels or {}
     with Session(engine) as s:
         rows = s.execute(
-            select(Run.id, Run.variant, Run.seed, Run.status, Run.n_episodes)
+            select(Run.id, Run.variant, Run.seed, Run.status, Run.n_episodes, Run.steps)
             .join(ExperimentRow)
             .where(ExperimentRow.name == experiment)
             .order_by(Run.id)
         ).all()
+    if steps is not None:
+        rows = [r for r in rows if r.steps == steps]
     if variants is not None:
         known = list(dict.fromkeys([v for v, _ in expected or []] + [r.variant for r in rows]))
         unknown = [v for v in variants if v not in known]

@@ -58,13 +58,14 @@ def figure_for(
     out_dir: Path | None = None,
     variants: Sequence[str] | None = None,
     name: str | None = None,
+    steps: int | None = None,
 ) -> Report:
     """Draw and save the figure of ``experiment`` (the paper's Figure ``figure`` if set).
 
     ``outline`` (from the experiments file) gives the variant labels, the description and
     the runs to expect; without it no run can be reported missing. ``variants``: draw only
     these (in this order). ``name``: the files' stem (default ``figureN``, or the
-    experiment's name).
+    experiment's name). ``steps``: only runs of this step budget.
     """
     spec = FIGURES.get(figure) if figure is not None else None
     description = outline.description if outline is not None else ""
@@ -82,6 +83,7 @@ def figure_for(
         window=window,
         stacked=stacked,
         variants=variants,
+        steps=steps,
     )
     stem = name or stem
     below = None
