@@ -58,7 +58,7 @@ torcs-lab scorecard beyond --pick train-best --db "$DB"
 ABLATION="-v unscaled-5step-invert -v unscaled-5step -v unscaled-invert -v scaled-5step-invert
   -v unscaled-5step-invert-no-early-end -v unscaled-5step-invert-50hz"
 # shellcheck disable=SC2086
-torcs-lab report --experiment beyond $ABLATION --name beyond-ablation --db "$DB" \
+torcs-lab report --experiment beyond --steps 300000 $ABLATION --name beyond-ablation --db "$DB" \
   --out-dir results/beyond
 # shellcheck disable=SC2086
 torcs-lab scorecard beyond --steps 300000 $ABLATION --db "$DB"
