@@ -25,7 +25,10 @@ time.sleep(120)
 
 
 def _start_holder() -> tuple[subprocess.Popen, int]:
-    p = subprocess.Popen([sys.executable, "-c", HOLDER], stdout=subprocess.PIPE, text=True)
+    # SIGINT as default in the child, so that Python turns it into KeyboardInterrupt even
+    # when the suite itself runs in the background (nohup, CI), where SIGINT is ignored
+    p = subprocess.Popen([sys.executable, "-c", HOLDER], stdout=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     line = p.stdout.readline()
     assert line.strip().isdigit(), f"env holder did not start: {line!r}"
     return p, int(line)
@@ -46,7 +49,7 @@ def test_torcs_dies_with_its_python_process(sig: signal.Signals) -> None:
     try:
         assert alive(torcs_pid)
         os.kill(holder.pid, sig)
-        holder.wait(timeout=30)  # interpreter teardown (torch) is slow on a loaded machine
+        holder.wait(timeout=10)
         assert _gone_within(torcs_pid, 5), f"torcs-bin {torcs_pid} survived {sig.name}"
     finally:
         if holder.poll() is None:
