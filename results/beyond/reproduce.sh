@@ -50,13 +50,14 @@ for s in 0 1 2; do                                             # its ablation, r
     --variant scaled-5step-invert --variant unscaled-5step-invert-no-early-end \
     --variant unscaled-5step-invert-50hz --seeds "$s" --workers 2 --db "$DB"
 done
+torcs-lab run beyond --variant paper --seeds 0,1,2 --workers 2 --db "$DB"   # runs 91-93
 torcs-lab baseline --driver berniw,inferno --laps 2 --db "$DB" \
   --tracks g-track-1,forza,aalborg,alpine-1,wheel-1,g-track-2,e-track-3,ruudskogen,street-1
 torcs-lab report --experiment beyond --db "$DB" --out-dir results/beyond
 torcs-lab scorecard beyond --db "$DB"
 torcs-lab scorecard beyond --pick train-best --db "$DB"
 ABLATION="-v unscaled-5step-invert -v unscaled-5step -v unscaled-invert -v scaled-5step-invert
-  -v unscaled-5step-invert-no-early-end -v unscaled-5step-invert-50hz"
+  -v unscaled-5step-invert-no-early-end -v unscaled-5step-invert-50hz -v paper"
 # shellcheck disable=SC2086
 torcs-lab report --experiment beyond --steps 300000 $ABLATION --name beyond-ablation --db "$DB" \
   --out-dir results/beyond

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import secrets
+import signal
 import subprocess
 import sys
 import time
@@ -77,6 +78,8 @@ class Cli:
                               cwd=self.root, env={**self.env, **env})
 
     def start(self, *args: str, **env: str) -> subprocess.Popen[str]:
+        # SIGINT as default in the child: a suite run in the background inherits it ignored
         return subprocess.Popen([CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True, cwd=self.root, env={**self.env, **env},
-                                start_new_session=True)
+                                start_new_session=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
