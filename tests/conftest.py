@@ -14,6 +14,10 @@
 
 The PostgreSQL URLs carry a random password (``PG_PASSWORD``), so tests can check that
 no output ever shows it.
+
+A suite started in the background (``nohup``, CI) inherits SIGINT ignored, and so would
+every process a test starts: ``pytest_configure`` puts Python's own SIGINT handler back,
+which a child receives as the default disposition, so the Ctrl-C tests test Ctrl-C.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import os
 import pwd
 import secrets
 import shutil
+import signal
 import socket
 import subprocess
 import tempfile
@@ -34,6 +39,11 @@ from pathlib import Path
 import pytest
 
 PG_PASSWORD = "pw-" + secrets.token_hex(8)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 PG_USER = "postgres"
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import secrets
-import signal
 import subprocess
 import sys
 import time
@@ -78,8 +77,6 @@ class Cli:
                               cwd=self.root, env={**self.env, **env})
 
     def start(self, *args: str, **env: str) -> subprocess.Popen[str]:
-        # SIGINT as default in the child: a suite run in the background inherits it ignored
         return subprocess.Popen([CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True, cwd=self.root, env={**self.env, **env},
-                                start_new_session=True,
-                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                                start_new_session=True)

@@ -312,8 +312,6 @@ def test_ctrl_c_on_run_with_two_workers_cancels_both_runs(db_url: str, mini_toml
         [sys.executable, "-c", code, db_url, STANDIN],
         env={**os.environ, "STANDIN_EPISODE_S": "0.4"},
         text=True,
-        # SIGINT as default in the child (a suite run in the background inherits it ignored)
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
     )

@@ -25,10 +25,7 @@ time.sleep(120)
 
 
 def _start_holder() -> tuple[subprocess.Popen, int]:
-    # SIGINT as default in the child, so that Python turns it into KeyboardInterrupt even
-    # when the suite itself runs in the background (nohup, CI), where SIGINT is ignored
-    p = subprocess.Popen([sys.executable, "-c", HOLDER], stdout=subprocess.PIPE, text=True,
-                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    p = subprocess.Popen([sys.executable, "-c", HOLDER], stdout=subprocess.PIPE, text=True)
     line = p.stdout.readline()
     assert line.strip().isdigit(), f"env holder did not start: {line!r}"
     return p, int(line)
