@@ -225,6 +225,8 @@ class DDPGAgent:
 
         self.buffer = ReplayBuffer(cfg.buffer_size, self.obs_dim, self.action_dim,
                                    cfg.batch_size, self.device)
+        self._in_flight = False  # an update(background=True) not yet settled
+        self.last_losses: dict[str, float] | None = None  # what that update returned
         self.total_steps = 0
         self.updates = 0
         self.episodes = 0
@@ -251,7 +253,10 @@ class DDPGAgent:
 
         ``explore=True`` adds action noise (OU/Gaussian, advancing the process) or uses the
         perturbed actor (parameter noise); ``explore=False`` is the deterministic policy.
+        Waits for a background update first (:meth:`settle`).
         """
+        if self._in_flight:
+            self.settle()
         x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).reshape(1, self.obs_dim)
         net = self._perturbed if (explore and self._perturbed is not None) else self.actor
         flat = self._act_flat.get(id(net))
@@ -267,6 +272,7 @@ class DDPGAgent:
         """Call at the start of every episode: resets OU state, resamples parameter noise
         (and forgets an n-step tail of an episode that ended without ``observe`` saying so,
         e.g. lost to a simulator error)."""
+        self.settle()
         self._pending.clear()
         if self.noise is not None:
             self.noise.reset()
@@ -311,7 +317,26 @@ class DDPGAgent:
 
     # ------------------------------------------------------------------ learning
 
-    def update(self) -> dict[str, float] | None:
+    @property
+    def can_update_in_background(self) -> bool:
+        """Whether ``update(background=True)`` runs on another thread here: the native
+        backend without parameter noise (whose adaptation needs the update's result at
+        once); otherwise it is the ordinary update."""
+        return (self._fused is not None and self._fused.backend == "native"
+                and self.param_noise is None)
+
+    def settle(self) -> None:
+        """Wait for the update ``update(background=True)`` started, if one runs; its losses
+        are then ``last_losses``. Every method that reads or writes the networks calls it;
+        call it yourself before touching ``actor``, ``critic`` or their optimisers."""
+        if self._in_flight:
+            assert self._fused is not None
+            self._in_flight = False
+            values = self._fused.wait()
+            self.last_losses = dict(zip(("critic_loss", "actor_loss", "q_mean"),
+                                        values.tolist(), strict=True))
+
+    def update(self, background: bool = False) -> dict[str, float] | None:
         """One gradient update of critic, actor and targets.
 
         Returns ``{"critic_loss", "actor_loss", "q_mean"}`` (plus ``param_noise_std`` and
@@ -320,10 +345,23 @@ class DDPGAgent:
         With ``twin_critics`` also ``critic2_loss``; with ``policy_delay > 1`` the actor and
         targets move on every ``policy_delay``-th update only, and ``actor_loss`` is there
         only on those.
+
+        ``background=True`` (where ``can_update_in_background``): the minibatch is drawn
+        now, the update runs on the native backend's thread and this returns ``{}`` at once
+        (its losses are ``last_losses`` after :meth:`settle`); ``observe`` may run
+        meanwhile, and the next ``act`` (or anything that reads the networks) waits for it.
+        The same minibatch, the same arithmetic: the result is bitwise the ordinary
+        update's.
         """
         cfg = self.config
+        self.settle()
         if self.total_steps < cfg.warmup_steps or len(self.buffer) < cfg.batch_size:
             return None
+        if background and self.can_update_in_background:
+            assert self._fused is not None
+            self._in_flight = self._fused.begin_step_replay(self.buffer, self._gen)
+            self.updates += 1
+            return {}
         if self._fused is not None:
             values = self._fused.step_replay(self.buffer, self._gen)
             out = dict(zip(("critic_loss", "actor_loss", "q_mean"), values.tolist(),
@@ -426,6 +464,7 @@ class DDPGAgent:
 
     def state_dict(self, include_replay: bool = False) -> dict[str, Any]:
         """Everything needed to continue exactly (see ``save``)."""
+        self.settle()
         np_state = np.random.get_state()
         py_state = random.getstate()
         return {
@@ -559,6 +598,7 @@ class DDPGAgent:
     def rollback(self, snap: dict[str, Any]) -> None:
         """Return to the state of ``snapshot``: what was learnt, sampled and stored since
         is undone (only valid for at most the ``rows_ahead`` steps it was taken for)."""
+        self.settle()
         self.load_state_dict(snap["state"])
         self._pending.clear()  # snapshots are taken at episode starts, where none is pending
         buf = self.buffer
@@ -569,6 +609,7 @@ class DDPGAgent:
 
     def load_state_dict(self, st: dict[str, Any]) -> None:
         """Restore from ``state_dict`` output (networks must have the same shapes)."""
+        self.settle()
         self.actor.load_state_dict(st["actor"])
         self.critic.load_state_dict(st["critic"])
         self.actor_target.load_state_dict(st["actor_target"])

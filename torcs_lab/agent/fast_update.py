@@ -386,6 +386,28 @@ class FusedDDPGUpdate:
         b = buffer.sample(generator)
         return self.step(b.obs, b.action, b.reward, b.next_obs, b.terminated)
 
+    def begin_step_replay(self, buffer: ReplayBuffer, generator: torch.Generator) -> bool:
+        """:meth:`step_replay` on the native backend's own thread: the minibatch is drawn and
+        gathered now (``buffer`` may be written as soon as this returns), the update runs
+        meanwhile and :meth:`wait` returns its losses. False (nothing started) without the
+        native backend. Until :meth:`wait`, the parameters, moments and targets are the
+        update's: read nothing of them (the native calls of this object wait by
+        themselves)."""
+        if self._native is None:
+            return False
+        idx = buffer.sample_indices(generator)
+        self.critic_opt.steps += 1
+        self.actor_opt.steps += 1
+        self._native.step_indices_begin(  # type: ignore[attr-defined]
+            idx, *buffer.storage(), self.actor_opt.steps, self.critic_opt.steps)
+        return True
+
+    def wait(self) -> torch.Tensor:
+        """The losses of the update :meth:`begin_step_replay` started, once it is done
+        (re-raises its error); tensor([critic_loss, actor_loss, q_mean])."""
+        assert self._native is not None, "wait() without the native backend"
+        return self._native.step_wait()  # type: ignore[attr-defined]
+
     def keep_grads(self, on: bool = True) -> None:
         """Make the native backend also write the weight gradients into ``actor_grad`` /
         ``critic_grad`` (for tests; it normally keeps each block of them in cache only, and

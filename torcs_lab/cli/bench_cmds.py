@@ -186,8 +186,12 @@ def bench_train(
     """End-to-end training steps/s on real TORCS: env + one update per step.
 
     Paper networks (actor 300-400, critic 300-600), batch 32, one torch thread
-    per run; 1 run, then --runs runs in parallel (separate processes). Medians
-    over --repeats. Numbers on a shared machine are noisy: compare only with
+    per run; 1 run, the same run with each update on the loop's own thread
+    (the trainer's update_thread=False: the baseline of the update thread), then
+    --runs runs in parallel (separate processes). Medians over --repeats. Then
+    the same three (update thread, loop's thread, learner alone) in one process,
+    in turns of 50 steps over 3 x --steps: paired, so the machine's phases of
+    speed hit all three alike. Numbers on a shared machine are noisy: compare only with
     a baseline measured in the same call.
     """
     from torcs_lab.training.bench import run_bench
@@ -209,6 +213,18 @@ def bench_train(
     typer.echo(f"ratio 1 run / learner alone: "
                f"{res['steps_per_s'] / res['learner_only_steps_per_s']:.2f}x "
                f"(simulator + trainer cost {res['loop_overhead_ms_per_step']:.2f} ms/step)")
+    typer.echo(f"1 run, update on the loop's thread: median "
+               f"{res['inline_update_steps_per_s']:8.1f} steps/s   samples "
+               + ", ".join(f"{x:.1f}" for x in res["inline_update_samples"])
+               + f"   (the update thread: {res['update_thread_ratio']:.2f}x that)")
+    il = res["interleaved"]
+    ms = il["ms_per_step"]
+    typer.echo(f"interleaved in one process ({il['blocks']['thread']} turns of "
+               f"{il['block_steps']} steps each): update thread {ms['thread']:.3f} ms/step, "
+               f"update on the loop's thread {ms['inline']:.3f}, learner alone "
+               f"{ms['learner']:.3f}; thread / learner alone {il['thread_vs_learner']:.3f}, "
+               f"loop's thread / learner alone {il['inline_vs_learner']:.3f}, thread / loop's "
+               f"thread {il['thread_vs_inline']:.3f}x")
     if res["parallel_steps_per_s"] is not None:
         typer.echo(f"{s['runs']} runs at once: median {res['parallel_steps_per_s']:8.1f} "
                    "steps/s   samples " + ", ".join(f"{x:.1f}" for x in res["parallel_samples"]))

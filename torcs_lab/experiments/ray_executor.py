@@ -51,6 +51,7 @@ from torcs_lab.experiments.queue import (
 from torcs_lab.experiments.storage import Storage
 from torcs_lab.experiments.workers import default_stale_s, process_space
 from torcs_lab.paths import results_dir
+from torcs_lab.training.cores import ENV_UPDATE_THREAD
 
 EVENT_FLUSH_S = 0.25  # how often a task sends its events and asks whether to stop
 
@@ -156,6 +157,9 @@ def train_run_task(spec: TaskSpec, hub: Any) -> dict[str, Any]:
     from torcs_lab.experiments.runner import _signals, execute_run, provenance
 
     entered = time.time()
+    # the update thread wants a core of its own: only where the task was given two
+    cpus = ray.get_runtime_context().get_assigned_resources().get("CPU", 1.0)
+    os.environ.setdefault(ENV_UPDATE_THREAD, "on" if cpus >= 2 else "off")
     node_id = ray.get_runtime_context().get_node_id()
     address = ray.util.get_node_ip_address()
     worker_id = ray_worker_id(node_id, spec.key)

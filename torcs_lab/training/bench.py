@@ -8,9 +8,11 @@ the simulator and the trainer's bookkeeping cost on top of the learning.
 One measurement is a real ``DDPGTrainer.train`` in a fresh process (one torch
 thread) on a real ``TorcsEnv``: paper networks, batch 32, a small warm-up, one
 gradient update per environment step (run while TORCS simulates that step: the
-trainer's overlap). The rate counts the steps after the first
-update (env step + action + reward + replay write + one update each), so the
-warm-up does not flatter it. ``--runs K`` starts K such processes at once
+trainer's overlap: the update runs on the native backend's own thread while the loop
+also reads the answer and stores the transition; a second measurement of each repeat keeps
+it on the loop's thread, ``update_thread=False``, the baseline of that). The rate counts
+the steps after the first update (env step + action + reward + replay write + one update
+each), so the warm-up does not flatter it. ``--runs K`` starts K such processes at once
 (behind a barrier) and reports their summed steps over the common wall time.
 
 Memory: each run samples its resident set every 250 steps (``/proc/self/statm``) and
@@ -32,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from torcs_lab.machine import machine_info
+from torcs_lab.training.cores import update_thread_wanted
 
 DEFAULT_STEPS = 3000
 DEFAULT_WARMUP = 200
@@ -61,8 +64,8 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
 
 
-def _one_run(args: tuple[int, int, str, int, Any, int | None, str]) -> dict[str, Any]:
-    steps, warmup, track, seed, barrier, buffer_size, sensors = args
+def _one_run(args: tuple[int, int, str, int, Any, int | None, str, bool]) -> dict[str, Any]:
+    steps, warmup, track, seed, barrier, buffer_size, sensors, update_thread = args
     import torch
 
     torch.set_num_threads(1)
@@ -82,7 +85,8 @@ def _one_run(args: tuple[int, int, str, int, Any, int | None, str]) -> dict[str,
     with tempfile.TemporaryDirectory(prefix="bench-train-") as d:
         ctx = _SamplingContext(checkpoint_dir=Path(d))
         ctx.rss = [(0, round(_rss_mb(), 1))]
-        trainer = DDPGTrainer(device="cpu", threads=1, checkpoint_every_s=None)
+        trainer = DDPGTrainer(device="cpu", threads=1, checkpoint_every_s=None,
+                              update_thread=update_thread)
         if barrier is not None:
             barrier.wait()
         trainer.train(config, ctx)
@@ -128,15 +132,108 @@ def measure_learner(steps: int, warmup: int, track: str, sensors: str = "all") -
         return pool.map(_learner_only, [(steps, warmup, track, sensors)])[0]
 
 
+INTERLEAVE_BLOCK = 50  # steps per block of the interleaved measurement
+
+
+def _interleaved(args: tuple[int, int, str]) -> dict[str, list[float]]:
+    """The trainer's step three ways in one process, in turns of ``INTERLEAVE_BLOCK`` steps,
+    so that a change of the machine's speed (this VM's comes in phases of seconds) hits all
+    three alike: ``inline`` (act, send, update, receive, reward, observe: the update on the
+    loop's thread), ``thread`` (act, start the update on the native thread, send, receive,
+    reward, observe), ``learner`` (act, observe, update on stored vectors, no simulator).
+    One real TorcsEnv; two agents of the same config (the thread's and the others'), so
+    that neither agent's weights move between cores. Returns ms per step of each block."""
+    steps, warmup, track = args
+    import numpy as np
+    import torch
+
+    torch.set_num_threads(1)
+    from torcs_lab.training.parts import make_agent, make_env, make_observation_builder
+    from torcs_lab.training.reward import episode_reward
+    from torcs_lab.training.termination import TerminationMonitor
+
+    config = bench_config(steps, warmup, track)
+    builder = make_observation_builder(config)
+    plain, threaded = (make_agent(config, builder.dim, "cpu") for _ in range(2))
+    env = make_env(config)
+    monitor, reward_fn = TerminationMonitor(config.termination), episode_reward(config, 0)
+    xs = np.random.default_rng(0).uniform(-1, 1, size=(256, builder.dim)).astype(np.float32)
+    out: dict[str, list[float]] = {"inline": [], "thread": [], "learner": []}
+    modes = list(out)
+    limit = config.episode.limit(0)
+
+    def new_episode(seed: int) -> np.ndarray:
+        obs, _ = env.reset(seed=seed)
+        monitor.reset()
+        plain.episode_start()
+        threaded.episode_start()
+        return builder.build(obs)
+
+    try:
+        x, n, done_steps, turn = new_episode(0), 0, 0, 0
+        while done_steps < steps + warmup:
+            # the warm-up (no updates yet) fills both agents' buffers, in turns
+            mode = modes[turn % 3] if done_steps >= warmup else modes[turn % 2]
+            agent = threaded if mode == "thread" else plain
+            t0, k, ended = time.perf_counter(), 0, False
+            while k < INTERLEAVE_BLOCK and not ended:
+                if mode == "learner":
+                    z = xs[(done_steps + k) % 256]
+                    a = agent.act(z)
+                    agent.observe(z, a, float(z[0]), xs[(done_steps + k + 1) % 256], False,
+                                  False)
+                    agent.update()
+                    k += 1
+                    continue
+                a = agent.act(x)
+                if mode == "thread":
+                    agent.update(background=True)
+                    env.send_action(a)
+                else:
+                    env.send_action(a)
+                    agent.update()
+                obs, _, env_done, _, _ = env.receive()
+                r, x2 = reward_fn(obs), builder.build(obs)
+                n, k = n + 1, k + 1
+                terminated = env_done or monitor.check(obs) is not None
+                ended = terminated or n >= limit
+                agent.observe(x, a, r, x2, terminated, ended and not terminated)
+                x = x2
+            agent.settle()
+            if done_steps >= warmup:
+                out[mode].append((time.perf_counter() - t0) / k * 1000.0)
+            done_steps, turn = done_steps + k, turn + 1
+            if ended:
+                x, n = new_episode(done_steps), 0
+    finally:
+        env.close()
+    return out
+
+
+def measure_interleaved(steps: int, warmup: int, track: str) -> dict[str, Any]:
+    """:func:`_interleaved` in a fresh process: medians of its blocks and their ratios."""
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(1) as pool:
+        blocks = pool.map(_interleaved, [(steps, warmup, track)])[0]
+    med = {m: statistics.median(v) for m, v in blocks.items()}
+    return {"block_steps": INTERLEAVE_BLOCK, "blocks": {m: len(v) for m, v in blocks.items()},
+            "ms_per_step": med,
+            "thread_vs_learner": med["learner"] / med["thread"],
+            "inline_vs_learner": med["learner"] / med["inline"],
+            "thread_vs_inline": med["inline"] / med["thread"]}
+
+
 def measure(steps: int, runs: int, warmup: int, track: str,
-            buffer_size: int | None = None, sensors: str = "all") -> dict[str, Any]:
-    """One repeat: ``runs`` processes at once; the summed rate over the common wall time."""
+            buffer_size: int | None = None, sensors: str = "all",
+            update_thread: bool = True) -> dict[str, Any]:
+    """One repeat: ``runs`` processes at once; the summed rate over the common wall time.
+    ``update_thread``: the trainer's (False: each update on the loop's own thread)."""
     ctx = mp.get_context("spawn")  # a clean interpreter: no inherited torch threads
     with ctx.Manager() as manager:
         barrier = manager.Barrier(runs) if runs > 1 else None
         with ctx.Pool(runs, maxtasksperchild=1) as pool:  # one run per process: its own peak
             out = pool.map(_one_run, [(steps, warmup, track, i, barrier, buffer_size,
-                                       sensors) for i in range(runs)])
+                                       sensors, update_thread) for i in range(runs)])
     # time.monotonic is CLOCK_MONOTONIC: one clock for all processes of the machine
     wall = max(o["end"] for o in out) - min(o["start"] for o in out)
     total = sum(o["steps"] for o in out)
@@ -166,7 +263,7 @@ def run_bench(steps: int, runs: int, repeats: int, warmup: int, track: str,
     ``progress(message)`` is told what is measured next.
     """
     say = progress or (lambda _msg: None)
-    single, parallel, learner = [], [], []
+    single, parallel, learner, inline = [], [], [], []
     memory: dict[str, Any] = {}
     t0 = time.monotonic()
     info = machine_info()
@@ -174,15 +271,24 @@ def run_bench(steps: int, runs: int, repeats: int, warmup: int, track: str,
         say(f"repeat {r + 1}/{repeats}: learner alone ...")
         learner.append(measure_learner(steps, warmup, track))
         say(f"repeat {r + 1}/{repeats}: 1 run ...")
-        one = measure(steps, 1, warmup, track, buffer_size)
+        one = measure(steps, 1, warmup, track, buffer_size,
+                      update_thread=update_thread_wanted(1))
         single.append(one["steps_per_s"])
         memory = one["memory"]  # of the last repeat's single run
+        say(f"repeat {r + 1}/{repeats}: 1 run, the update on the loop's thread ...")
+        inline.append(measure(steps, 1, warmup, track, buffer_size,
+                              update_thread=False)["steps_per_s"])
         if runs > 1:
             say(f"repeat {r + 1}/{repeats}: {runs} runs in parallel ...")
-            parallel.append(measure(steps, runs, warmup, track, buffer_size)["steps_per_s"])
+            parallel.append(measure(steps, runs, warmup, track, buffer_size,
+                                    update_thread=update_thread_wanted(runs))["steps_per_s"])
+    say("interleaved: the loop with the update thread, without it, and the learner alone, "
+        f"in turns of {INTERLEAVE_BLOCK} steps ...")
+    interleaved = measure_interleaved(3 * steps, warmup, track)
     s_med = statistics.median(single)
     p_med = statistics.median(parallel) if parallel else None
     l_med = statistics.median(learner)
+    i_med = statistics.median(inline)
     return {
         "bench": "train",
         "machine": info,
@@ -195,10 +301,16 @@ def run_bench(steps: int, runs: int, repeats: int, warmup: int, track: str,
         "parallel_steps_per_s": p_med,
         "parallel_ratio": (p_med / s_med) if p_med and s_med else None,
         "learner_only_steps_per_s": l_med,
+        "update_thread": {"single": update_thread_wanted(1),
+                          "parallel": update_thread_wanted(runs) if runs > 1 else None},
+        "interleaved": interleaved,
+        "inline_update_steps_per_s": i_med,
+        "update_thread_ratio": s_med / i_med if i_med else None,
         "loop_overhead_ms_per_step": (1000.0 / s_med - 1000.0 / l_med) if s_med else None,
         "single_samples": single,
         "parallel_samples": parallel,
         "learner_samples": learner,
+        "inline_update_samples": inline,
         "memory": memory,
         "wall_s": time.monotonic() - t0,
     }

@@ -43,6 +43,7 @@ from torcs_lab.common.config import RunConfig
 from torcs_lab.common.records import EpisodeRecord, RunContext
 from torcs_lab.common.summaries import SMOOTHING_EPISODES, evaluation_score
 from torcs_lab.training import checkpoints as ckpt
+from torcs_lab.training.cores import update_thread_wanted
 from torcs_lab.training.parts import (
     ProgressBar,
     TrainStats,
@@ -86,13 +87,23 @@ class DDPGTrainer:
     ``env_factory`` builds the environment (default: the real ``TorcsEnv``).
     ``checkpoint_every_s``: the most seconds of training a kill can lose (checked at the
     end of each episode); ``None`` checkpoints on ``config.checkpoint_every`` only.
+    ``update_thread``: run each step's update (and the actor's forward pass) on the native
+    backend's own thread while this thread sends the action, reads the answer, computes the
+    reward and stores the transition (the agent's ``update(background=True)``; the same
+    results bit for bit); False keeps it on this thread, between sending the action and
+    reading the answer. ``None``: ``torcs_lab.training.cores.update_thread_wanted()`` (on
+    when the machine has two cores per run training on it). Without the native backend (or
+    with parameter noise) it is always the latter.
     """
 
     def __init__(self, device: str = "cpu", show_progress: bool = False, *,
                  threads: int | None = 1,
                  env_factory: Callable[[RunConfig], Any] | None = None,
-                 checkpoint_every_s: float | None = CHECKPOINT_EVERY_S) -> None:
+                 checkpoint_every_s: float | None = CHECKPOINT_EVERY_S,
+                 update_thread: bool | None = None) -> None:
         self.device = device
+        self.update_thread = update_thread_wanted() if update_thread is None \
+            else update_thread
         self.checkpoint_every_s = checkpoint_every_s
         self.show_progress = show_progress
         self.threads = threads
@@ -246,12 +257,20 @@ class DDPGTrainer:
                     # overlap: send the action, update while the simulator runs the step,
                     # then read its observation (that update cannot see this step yet)
                     split = hasattr(env, "send_action") and hasattr(env, "receive")
+                    # or on the agent's own thread, which runs the update while this one
+                    # also reads the answer and stores the transition (act() waits for it)
+                    background = split and self.update_thread and bool(
+                        getattr(agent, "can_update_in_background", False))
                     scripted = warmup.episode(k, state.global_step)
                     while True:
                         action = drives(scripted, agent, obs, x)
                         if split:
-                            env.send_action(action)
-                            learned = agent.update()
+                            if background:  # started first: the thread runs it meanwhile
+                                learned = agent.update(background=True)
+                                env.send_action(action)
+                            else:
+                                env.send_action(action)
+                                learned = agent.update()
                             obs, _, env_done, _, info = env.receive()
                         else:
                             obs, _, env_done, _, info = env.step(action)
@@ -290,6 +309,8 @@ class DDPGTrainer:
                                            steps_per_s)
                         if terminated or truncated:
                             break
+                    if background:
+                        agent.settle()  # what follows reads the networks
                     consecutive_errors = 0
                 except env_errors as exc:
                     if isinstance(exc, fatal_errors):

@@ -28,11 +28,16 @@
 #endif
 
 #include <algorithm>
+#include <atomic>
+#include <condition_variable>
 #include <chrono>
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
+#include <mutex>
+#include <stdexcept>
 #include <string>
+#include <thread>
 #include <tuple>
 #include <vector>
 
@@ -553,6 +558,13 @@ class Update {
   at::Tensor step(const at::Tensor& obs, const at::Tensor& action, const at::Tensor& reward,
                   const at::Tensor& next_obs, const at::Tensor& terminated, int64_t actor_step,
                   int64_t critic_step) {
+    settle();
+    return run_step(obs, action, reward, next_obs, terminated, actor_step, critic_step);
+  }
+
+  at::Tensor run_step(const at::Tensor& obs, const at::Tensor& action, const at::Tensor& reward,
+                      const at::Tensor& next_obs, const at::Tensor& terminated,
+                      int64_t actor_step, int64_t critic_step) {
     if (!g_prof.on) return step_impl(obs, action, reward, next_obs, terminated, actor_step,
                                      critic_step);
     const auto t0 = Clock::now();
@@ -645,6 +657,58 @@ class Update {
                           const at::Tensor& reward, const at::Tensor& next_obs,
                           const at::Tensor& terminated, int64_t actor_step,
                           int64_t critic_step) {
+    settle();
+    gather(idx, obs, action, reward, next_obs, terminated);
+    return run_step(batch_in_[0], batch_in_[1], batch_in_[2], batch_in_[3], batch_in_[4],
+                actor_step, critic_step);
+  }
+
+  // step_indices on this object's own thread: the batch is gathered now (so the caller may
+  // write the replay storage as soon as this returns), the update runs meanwhile, and
+  // step_wait() returns its losses. Anything else that touches the networks (actor(), step(),
+  // a second begin) first waits for it; the Python agent waits before reading the parameters.
+  void step_indices_begin(const at::Tensor& idx, const at::Tensor& obs,
+                          const at::Tensor& action, const at::Tensor& reward,
+                          const at::Tensor& next_obs, const at::Tensor& terminated,
+                          int64_t actor_step, int64_t critic_step) {
+    settle();
+    gather(idx, obs, action, reward, next_obs, terminated);
+    if (!worker_.joinable()) worker_ = std::thread([this] { work(); });
+    job_actor_step_ = actor_step;
+    job_critic_step_ = critic_step;
+    job_threads_ = at::get_num_threads();
+    error_.clear();
+    signal(state_, kRunning);
+  }
+
+  // The losses of the update step_indices_begin started (waiting for it if it still runs);
+  // rethrows its error. Without one in flight: the last update's losses.
+  at::Tensor step_wait() {
+    settle();
+    if (!error_.empty()) {
+      std::string e;
+      e.swap(error_);
+      throw std::runtime_error("background update failed: " + e);
+    }
+    return losses_;
+  }
+
+  bool in_flight() const { return state_.load(std::memory_order_acquire) == kRunning; }
+
+  ~Update() {
+    if (worker_.joinable()) {
+      settle();
+      signal(state_, kStop);
+      worker_.join();
+    }
+  }
+
+ private:
+  static constexpr int kIdle = 0, kRunning = 1, kStop = 2, kActor = 3;
+
+  void gather(const at::Tensor& idx, const at::Tensor& obs, const at::Tensor& action,
+              const at::Tensor& reward, const at::Tensor& next_obs,
+              const at::Tensor& terminated) {
     TORCH_CHECK(idx.scalar_type() == at::kLong && idx.dim() == 1 && idx.is_contiguous(),
                 "idx: want a 1-d int64 tensor");
     const int64_t B = idx.size(0), cap = obs.size(0);
@@ -670,13 +734,86 @@ class Update {
         std::memcpy(to + b * w, from + i * w, sizeof(float) * w);
       }
     }
-    return step(batch_in_[0], batch_in_[1], batch_in_[2], batch_in_[3], batch_in_[4],
-                actor_step, critic_step);
   }
 
+  void signal(std::atomic<int>& flag, int value) {
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      flag.store(value, std::memory_order_release);
+    }
+    cv_.notify_all();
+  }
+
+  // Wait until pred(): spin for spin_, then sleep on the condition variable.
+  template <class Pred>
+  void await(Pred pred) {
+    if (pred()) return;
+    const auto until = std::chrono::steady_clock::now() + spin_;
+    while (std::chrono::steady_clock::now() < until) {
+      for (int i = 0; i < 64; ++i) {
+        if (pred()) return;
+#if defined(__x86_64__)
+        _mm_pause();
+#endif
+      }
+    }
+    std::unique_lock<std::mutex> lock(mu_);
+    cv_.wait(lock, pred);
+  }
+
+  // The caller's side: wait until no background update is running.
+  void settle() {
+    await([this] {
+      const int s = state_.load(std::memory_order_acquire);
+      return s != kRunning && s != kActor;
+    });
+  }
+
+  void work() {
+    int threads = -1;
+    for (;;) {
+      await([this] { return state_.load(std::memory_order_acquire) != kIdle; });
+      const int job = state_.load(std::memory_order_acquire);
+      if (job == kStop) return;
+      if (job == kActor) {
+        actor_forward_rows(job_params_, job_x_, fa_, job_rows_);
+        signal(state_, kIdle);
+        continue;
+      }
+      if (job_threads_ != threads) {  // the caller's thread count (OpenMP's is per thread)
+        threads = job_threads_;
+        at::set_num_threads(threads);
+      }
+      try {
+        run_step(batch_in_[0], batch_in_[1], batch_in_[2], batch_in_[3], batch_in_[4],
+             job_actor_step_, job_critic_step_);
+      } catch (const std::exception& e) {
+        error_ = e.what();
+      }
+      signal(state_, kIdle);
+    }
+  }
+
+  std::thread worker_;
+  std::mutex mu_;
+  std::condition_variable cv_;
+  std::atomic<int> state_{kIdle};
+  // How long a wait spins before it sleeps: longer than an update, because a sleeping thread
+  // is woken by the kernel 0.2-0.4 ms later on a VM (measured), a spinning one at once. It
+  // holds a core meanwhile: the trainer uses this thread only when the machine has one to
+  // spare (torcs_lab.training.trainer).
+  std::chrono::nanoseconds spin_{std::chrono::milliseconds(20)};
+  int64_t job_actor_step_ = 0, job_critic_step_ = 0, job_rows_ = 0;
+  const float* job_params_ = nullptr;
+  const float* job_x_ = nullptr;
+  int job_threads_ = 1;
+  std::string error_;
+
+ public:
   // mu(x) of the actor whose flat parameters are `params` (the online actor or a copy with the
   // same layout, e.g. the parameter-noise actor): (n, obs) -> (n, A).
   at::Tensor actor(const at::Tensor& params, const at::Tensor& x) {
+    settle();
     TORCH_CHECK(params.device().is_cpu() && params.scalar_type() == at::kFloat &&
                     params.is_contiguous() && params.numel() == an_.p.numel(),
                 "params: want the actor's flat float32 parameters");
@@ -692,26 +829,42 @@ class Update {
       cursor_ = saved;
       fwd_rows_ = n;
     }
-    actor_forward_rows(params.data_ptr<float>(), x.data_ptr<float>(), fa_, n);
+    if (worker_.joinable()) {  // on the thread whose cache holds the weights
+      job_params_ = params.data_ptr<float>();
+      job_x_ = x.data_ptr<float>();
+      job_rows_ = n;
+      signal(state_, kActor);
+      settle();
+    } else {
+      actor_forward_rows(params.data_ptr<float>(), x.data_ptr<float>(), fa_, n);
+    }
     return at::from_blob(fa_.a, {n, adim_}, at::TensorOptions().dtype(at::kFloat)).clone();
   }
 
   // Also write the weight gradients into the flat gradient buffers (tests compare them; the
   // update itself keeps them in a cache-sized block).
-  void set_keep_grads(bool on) { keep_grads_ = on; }
+  void set_keep_grads(bool on) {
+    settle();
+    keep_grads_ = on;
+  }
 
   // AgentConfig.preact_penalty (0: the paper's actor loss)
   void set_preact_penalty(double p) {
+    settle();
     TORCH_CHECK(p >= 0.0, "preact_penalty ", p, " must be >= 0");
     pen_ = static_cast<float>(p);
   }
 
   // AgentConfig.inverting_gradients: outputs clamp(u, -1, 1) instead of tanh(u), and the
   // actor's gradient through them inverted at the bounds (Hausknecht & Stone 2016)
-  void set_output_clip(bool on) { clip_ = on; }
+  void set_output_clip(bool on) {
+    settle();
+    clip_ = on;
+  }
 
   // Record the products of the following steps (for the floor and its test).
   void set_recording(bool on) {
+    settle();
     log_.clear();
     recording_ = on;
   }
@@ -1215,7 +1368,11 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
                     double, double>())
       .def("step", &Update::step, py::call_guard<py::gil_scoped_release>())
       .def("step_indices", &Update::step_indices, py::call_guard<py::gil_scoped_release>())
-      .def("actor", &Update::actor)
+      .def("step_indices_begin", &Update::step_indices_begin,
+           py::call_guard<py::gil_scoped_release>())
+      .def("step_wait", &Update::step_wait, py::call_guard<py::gil_scoped_release>())
+      .def("in_flight", &Update::in_flight)
+      .def("actor", &Update::actor, py::call_guard<py::gil_scoped_release>())
       .def("step_recorded", &Update::step_recorded)
       .def("set_recording", &Update::set_recording)
       .def("set_keep_grads", &Update::set_keep_grads)

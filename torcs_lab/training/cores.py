@@ -1,0 +1,48 @@
+"""Whether a training run may take a second core for its update thread.
+
+With the update thread (``DDPGTrainer(update_thread=True)``) a run keeps two threads busy: the
+learner, and the loop that talks to TORCS and then waits, spinning, for the learner (a
+sleeping thread wakes 0.2-0.4 ms late on a VM, a large share of a 2-4 ms step). That pays only
+while every run has two cores; runs that share cores are faster with the update on the loop's
+own thread. ``TORCS_LAB_UPDATE_THREAD`` = ``on`` / ``off`` forces either; ``auto`` (the
+default) uses the thread when the CPUs this process may run on are at least twice the runs
+training at once on this machine: ``TORCS_LAB_RUNS_AT_ONCE``, which the local executor sets
+for its worker processes (``--workers``), else 1. Two separate ``torcs-lab run`` commands on
+one machine do not know of each other: give them ``TORCS_LAB_UPDATE_THREAD=off``.
+"""
+
+from __future__ import annotations
+
+import os
+
+ENV_UPDATE_THREAD = "TORCS_LAB_UPDATE_THREAD"
+ENV_RUNS_AT_ONCE = "TORCS_LAB_RUNS_AT_ONCE"
+CHOICES = ("auto", "on", "off")
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity mask; the machine's count elsewhere)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        return os.cpu_count() or 1
+
+
+def update_thread_wanted(runs_at_once: int | None = None) -> bool:
+    """The ``update_thread`` a trainer uses when not told (see the module docstring).
+    Raises ``ValueError`` naming the variable for a value that is not on/off/auto or a
+    count that is not a positive integer."""
+    choice = os.environ.get(ENV_UPDATE_THREAD, "auto").strip().lower() or "auto"
+    if choice not in CHOICES:
+        raise ValueError(f"{ENV_UPDATE_THREAD}={choice!r}: allowed {', '.join(CHOICES)}")
+    if choice != "auto":
+        return choice == "on"
+    if runs_at_once is None:
+        raw = os.environ.get(ENV_RUNS_AT_ONCE, "1").strip() or "1"
+        try:
+            runs_at_once = int(raw)
+        except ValueError:
+            raise ValueError(f"{ENV_RUNS_AT_ONCE}={raw!r}: want a positive integer") from None
+        if runs_at_once < 1:
+            raise ValueError(f"{ENV_RUNS_AT_ONCE}={raw!r}: want a positive integer")
+    return usable_cpus() >= 2 * runs_at_once
