@@ -51,6 +51,9 @@ for s in 0 1 2; do                                             # its ablation, r
     --variant unscaled-5step-invert-50hz --seeds "$s" --workers 2 --db "$DB"
 done
 torcs-lab run beyond --variant paper --seeds 0,1,2 --workers 2 --db "$DB"   # runs 91-93
+# a candidate beside the ablation (2026-12-21): half the centre penalty, runs 94-96
+torcs-lab run beyond --variant unscaled-5step-invert-half-centre --seeds 0,1,2 --workers 2 \
+  --db "$DB"
 torcs-lab baseline --driver berniw,inferno --laps 2 --db "$DB" \
   --tracks g-track-1,forza,aalborg,alpine-1,wheel-1,g-track-2,e-track-3,ruudskogen,street-1
 torcs-lab report --experiment beyond --db "$DB" --out-dir results/beyond

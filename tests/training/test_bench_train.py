@@ -25,6 +25,17 @@ def test_bench_train_json(torcs_robot: None) -> None:
     assert out["parallel_ratio"] == pytest.approx(
         out["parallel_steps_per_s"] / out["steps_per_s"])
     assert len(out["single_samples"]) == 1 and len(out["parallel_samples"]) == 1
+    # both ways of updating were measured; steps_per_s is the default's (the loop's thread)
+    assert out["update_thread"] == {"single": False, "parallel": False}
+    assert out["steps_per_s"] == out["inline_update_steps_per_s"]
+    assert out["update_thread_steps_per_s"] > 0
+    assert out["update_thread_ratio"] == pytest.approx(
+        out["update_thread_steps_per_s"] / out["inline_update_steps_per_s"])
+    il = out["interleaved"]
+    assert il["block_steps"] == 50 and min(il["blocks"].values()) >= 1
+    assert set(il["ms_per_step"]) == {"inline", "thread", "learner"}
+    assert il["thread_vs_learner"] == pytest.approx(
+        il["ms_per_step"]["learner"] / il["ms_per_step"]["thread"])
     assert set(out["machine"]) == {"cpu", "cores", "python", "torch", "load_avg_1m"}
     mem = out["memory"]
     assert (mem["replay_capacity"], mem["replay_filled"]) == (100, 100)

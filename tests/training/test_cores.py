@@ -13,12 +13,18 @@ from torcs_lab.training.cores import ENV_RUNS_AT_ONCE, ENV_UPDATE_THREAD, update
                           (16, 8, True), (16, 9, False)])
 def test_auto_wants_two_cores_per_run(monkeypatch: pytest.MonkeyPatch, cpus: int, runs: int,
                                       wanted: bool) -> None:
-    monkeypatch.delenv(ENV_UPDATE_THREAD, raising=False)
+    monkeypatch.setenv(ENV_UPDATE_THREAD, "auto")
     monkeypatch.setattr(cores, "usable_cpus", lambda: cpus)
     monkeypatch.setenv(ENV_RUNS_AT_ONCE, str(runs))
     assert update_thread_wanted() is wanted
     monkeypatch.delenv(ENV_RUNS_AT_ONCE)
     assert update_thread_wanted(runs) is wanted  # told instead of read
+
+
+def test_off_by_default(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv(ENV_UPDATE_THREAD, raising=False)
+    monkeypatch.setattr(cores, "usable_cpus", lambda: 64)
+    assert update_thread_wanted(1) is False
 
 
 def test_on_and_off_override(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -36,7 +42,7 @@ def test_on_and_off_override(monkeypatch: pytest.MonkeyPatch) -> None:
                           (ENV_RUNS_AT_ONCE, "0", "positive integer")])
 def test_bad_values_name_the_variable(monkeypatch: pytest.MonkeyPatch, var: str, value: str,
                                       says: str) -> None:
-    monkeypatch.delenv(ENV_UPDATE_THREAD, raising=False)
+    monkeypatch.setenv(ENV_UPDATE_THREAD, "auto")
     monkeypatch.setenv(var, value)
     with pytest.raises(ValueError, match=f"{var}=.*{says}"):
         update_thread_wanted()

@@ -186,9 +186,10 @@ def bench_train(
     """End-to-end training steps/s on real TORCS: env + one update per step.
 
     Paper networks (actor 300-400, critic 300-600), batch 32, one torch thread
-    per run; 1 run, the same run with each update on the loop's own thread
-    (the trainer's update_thread=False: the baseline of the update thread), then
-    --runs runs in parallel (separate processes). Medians over --repeats. Then
+    per run; 1 run with each update on the loop's thread (while TORCS
+    simulates) and 1 run with the update thread (TORCS_LAB_UPDATE_THREAD; the
+    first line's "1 run" is the default's), then --runs runs in parallel
+    (separate processes). Medians over --repeats. Then
     the same three (update thread, loop's thread, learner alone) in one process,
     in turns of 50 steps over 3 x --steps: paired, so the machine's phases of
     speed hit all three alike. Numbers on a shared machine are noisy: compare only with
@@ -213,10 +214,12 @@ def bench_train(
     typer.echo(f"ratio 1 run / learner alone: "
                f"{res['steps_per_s'] / res['learner_only_steps_per_s']:.2f}x "
                f"(simulator + trainer cost {res['loop_overhead_ms_per_step']:.2f} ms/step)")
-    typer.echo(f"1 run, update on the loop's thread: median "
-               f"{res['inline_update_steps_per_s']:8.1f} steps/s   samples "
-               + ", ".join(f"{x:.1f}" for x in res["inline_update_samples"])
-               + f"   (the update thread: {res['update_thread_ratio']:.2f}x that)")
+    for key, what in (("inline_update", "update on the loop's thread"),
+                      ("update_thread", "the update thread")):
+        typer.echo(f"1 run, {what}: median {res[key + '_steps_per_s']:8.1f} steps/s   "
+                   "samples " + ", ".join(f"{x:.1f}" for x in res[key + "_samples"]))
+    typer.echo(f"the update thread / the loop's thread: {res['update_thread_ratio']:.2f}x "
+               f"(the default: {'thread' if res['update_thread']['single'] else 'loop'})")
     il = res["interleaved"]
     ms = il["ms_per_step"]
     typer.echo(f"interleaved in one process ({il['blocks']['thread']} turns of "

@@ -157,9 +157,10 @@ def train_run_task(spec: TaskSpec, hub: Any) -> dict[str, Any]:
     from torcs_lab.experiments.runner import _signals, execute_run, provenance
 
     entered = time.time()
-    # the update thread wants a core of its own: only where the task was given two
-    cpus = ray.get_runtime_context().get_assigned_resources().get("CPU", 1.0)
-    os.environ.setdefault(ENV_UPDATE_THREAD, "on" if cpus >= 2 else "off")
+    # the update thread (torcs_lab.training.cores) wants a core of its own: never in a task
+    # given fewer than two, whatever the node's environment says
+    if ray.get_runtime_context().get_assigned_resources().get("CPU", 1.0) < 2:
+        os.environ[ENV_UPDATE_THREAD] = "off"
     node_id = ray.get_runtime_context().get_node_id()
     address = ray.util.get_node_ip_address()
     worker_id = ray_worker_id(node_id, spec.key)

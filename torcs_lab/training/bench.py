@@ -8,9 +8,10 @@ the simulator and the trainer's bookkeeping cost on top of the learning.
 One measurement is a real ``DDPGTrainer.train`` in a fresh process (one torch
 thread) on a real ``TorcsEnv``: paper networks, batch 32, a small warm-up, one
 gradient update per environment step (run while TORCS simulates that step: the
-trainer's overlap: the update runs on the native backend's own thread while the loop
-also reads the answer and stores the transition; a second measurement of each repeat keeps
-it on the loop's thread, ``update_thread=False``, the baseline of that). The rate counts
+trainer's overlap: the update may also run on the native backend's own thread while the loop
+also reads the answer and stores the transition, or on the loop's thread; each repeat
+measures both, and ``steps_per_s`` is the trainer's default's, off unless
+``TORCS_LAB_UPDATE_THREAD`` says otherwise). The rate counts
 the steps after the first update (env step + action + reward + replay write + one update
 each), so the warm-up does not flatter it. ``--runs K`` starts K such processes at once
 (behind a barrier) and reports their summed steps over the common wall time.
@@ -263,21 +264,22 @@ def run_bench(steps: int, runs: int, repeats: int, warmup: int, track: str,
     ``progress(message)`` is told what is measured next.
     """
     say = progress or (lambda _msg: None)
-    single, parallel, learner, inline = [], [], [], []
+    single, parallel, learner, inline, threaded = [], [], [], [], []
     memory: dict[str, Any] = {}
     t0 = time.monotonic()
     info = machine_info()
     for r in range(repeats):
         say(f"repeat {r + 1}/{repeats}: learner alone ...")
         learner.append(measure_learner(steps, warmup, track))
-        say(f"repeat {r + 1}/{repeats}: 1 run ...")
-        one = measure(steps, 1, warmup, track, buffer_size,
-                      update_thread=update_thread_wanted(1))
-        single.append(one["steps_per_s"])
-        memory = one["memory"]  # of the last repeat's single run
+        # both ways of updating, each repeat; steps_per_s is the default one's
         say(f"repeat {r + 1}/{repeats}: 1 run, the update on the loop's thread ...")
-        inline.append(measure(steps, 1, warmup, track, buffer_size,
-                              update_thread=False)["steps_per_s"])
+        one = measure(steps, 1, warmup, track, buffer_size, update_thread=False)
+        inline.append(one["steps_per_s"])
+        memory = one["memory"]  # of the last repeat's single run
+        say(f"repeat {r + 1}/{repeats}: 1 run, the update thread ...")
+        threaded.append(measure(steps, 1, warmup, track, buffer_size,
+                                update_thread=True)["steps_per_s"])
+        single.append(threaded[-1] if update_thread_wanted(1) else inline[-1])
         if runs > 1:
             say(f"repeat {r + 1}/{repeats}: {runs} runs in parallel ...")
             parallel.append(measure(steps, runs, warmup, track, buffer_size,
@@ -289,6 +291,7 @@ def run_bench(steps: int, runs: int, repeats: int, warmup: int, track: str,
     p_med = statistics.median(parallel) if parallel else None
     l_med = statistics.median(learner)
     i_med = statistics.median(inline)
+    t_med = statistics.median(threaded)
     return {
         "bench": "train",
         "machine": info,
@@ -305,12 +308,14 @@ def run_bench(steps: int, runs: int, repeats: int, warmup: int, track: str,
                           "parallel": update_thread_wanted(runs) if runs > 1 else None},
         "interleaved": interleaved,
         "inline_update_steps_per_s": i_med,
-        "update_thread_ratio": s_med / i_med if i_med else None,
+        "update_thread_steps_per_s": t_med,
+        "update_thread_ratio": t_med / i_med if i_med else None,
         "loop_overhead_ms_per_step": (1000.0 / s_med - 1000.0 / l_med) if s_med else None,
         "single_samples": single,
         "parallel_samples": parallel,
         "learner_samples": learner,
         "inline_update_samples": inline,
+        "update_thread_samples": threaded,
         "memory": memory,
         "wall_s": time.monotonic() - t0,
     }

@@ -4,11 +4,15 @@ With the update thread (``DDPGTrainer(update_thread=True)``) a run keeps two thr
 learner, and the loop that talks to TORCS and then waits, spinning, for the learner (a
 sleeping thread wakes 0.2-0.4 ms late on a VM, a large share of a 2-4 ms step). That pays only
 while every run has two cores; runs that share cores are faster with the update on the loop's
-own thread. ``TORCS_LAB_UPDATE_THREAD`` = ``on`` / ``off`` forces either; ``auto`` (the
-default) uses the thread when the CPUs this process may run on are at least twice the runs
-training at once on this machine: ``TORCS_LAB_RUNS_AT_ONCE``, which the local executor sets
-for its worker processes (``--workers``), else 1. Two separate ``torcs-lab run`` commands on
-one machine do not know of each other: give them ``TORCS_LAB_UPDATE_THREAD=off``.
+own thread. ``TORCS_LAB_UPDATE_THREAD`` = ``off`` (the default) keeps the update on the
+loop's thread, ``on`` forces the thread, ``auto`` uses it when the CPUs this process may run
+on are at least twice the runs training at once on this machine: ``TORCS_LAB_RUNS_AT_ONCE``,
+which the local executor sets for its worker processes (``--workers``), else 1 (two separate
+``torcs-lab run`` commands on one machine do not know of each other).
+
+Off by default because it did not win clearly where it was measured (a 2-core AMD EPYC Zen 3
+VM, 2026-12-21, docs/benchmarks.md): interleaved with the update on the loop's thread in one
+process, 0.91-1.05x (median ~1.0), while it holds a second core.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import os
 ENV_UPDATE_THREAD = "TORCS_LAB_UPDATE_THREAD"
 ENV_RUNS_AT_ONCE = "TORCS_LAB_RUNS_AT_ONCE"
 CHOICES = ("auto", "on", "off")
+DEFAULT = "off"
 
 
 def usable_cpus() -> int:
@@ -32,7 +37,7 @@ def update_thread_wanted(runs_at_once: int | None = None) -> bool:
     """The ``update_thread`` a trainer uses when not told (see the module docstring).
     Raises ``ValueError`` naming the variable for a value that is not on/off/auto or a
     count that is not a positive integer."""
-    choice = os.environ.get(ENV_UPDATE_THREAD, "auto").strip().lower() or "auto"
+    choice = os.environ.get(ENV_UPDATE_THREAD, DEFAULT).strip().lower() or DEFAULT
     if choice not in CHOICES:
         raise ValueError(f"{ENV_UPDATE_THREAD}={choice!r}: allowed {', '.join(CHOICES)}")
     if choice != "auto":
