@@ -89,3 +89,12 @@ def test_the_local_executor_tells_its_workers(monkeypatch: pytest.MonkeyPatch) -
     import os
 
     assert ENV_RUNS_AT_ONCE not in os.environ
+
+
+def test_environment_puts_a_previous_value_back(monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+
+    monkeypatch.setenv(ENV_UPDATE_THREAD, "on")
+    with cores.environment(ENV_UPDATE_THREAD, "off"):
+        assert os.environ[ENV_UPDATE_THREAD] == "off"
+    assert os.environ[ENV_UPDATE_THREAD] == "on"

@@ -65,6 +65,11 @@ def resolve_device(device: str) -> torch.device:
     raise ValueError(f"device = {device!r}; allowed: cpu, cuda, auto")
 
 
+def _fused_losses(values: torch.Tensor) -> dict[str, float]:
+    """``update()``'s losses from the fused update's tensor([critic, actor, q_mean])."""
+    return dict(zip(("critic_loss", "actor_loss", "q_mean"), values.tolist(), strict=True))
+
+
 def _adam(params: Sequence[nn.Parameter], lr: float, weight_decay: float,
           device: torch.device) -> torch.optim.Adam:
     # The fused kernel does the whole step in one pass over all parameters (CPU since 2.4).
@@ -332,9 +337,7 @@ class DDPGAgent:
         if self._in_flight:
             assert self._fused is not None
             self._in_flight = False
-            values = self._fused.wait()
-            self.last_losses = dict(zip(("critic_loss", "actor_loss", "q_mean"),
-                                        values.tolist(), strict=True))
+            self.last_losses = _fused_losses(self._fused.wait())
 
     def update(self, background: bool = False) -> dict[str, float] | None:
         """One gradient update of critic, actor and targets.
@@ -363,9 +366,7 @@ class DDPGAgent:
             self.updates += 1
             return {}
         if self._fused is not None:
-            values = self._fused.step_replay(self.buffer, self._gen)
-            out = dict(zip(("critic_loss", "actor_loss", "q_mean"), values.tolist(),
-                           strict=True))
+            out = _fused_losses(self._fused.step_replay(self.buffer, self._gen))
         else:
             b = self.buffer.sample(self._gen)
             out = self._autograd_step(b.obs, b.action, b.reward, b.next_obs, b.terminated)

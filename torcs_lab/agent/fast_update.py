@@ -378,11 +378,8 @@ class FusedDDPGUpdate:
         """One update on a minibatch drawn from ``buffer`` with ``generator`` (the same draw
         as ``buffer.sample``; the native backend gathers the rows itself)."""
         if self._native is not None:
-            idx = buffer.sample_indices(generator)
-            self.critic_opt.steps += 1
-            self.actor_opt.steps += 1
-            return self._native.step_indices(idx, *buffer.storage(),  # type: ignore[attr-defined]
-                                             self.actor_opt.steps, self.critic_opt.steps)
+            return self._native.step_indices(  # type: ignore[attr-defined]
+                *self._native_step_args(buffer, generator))
         b = buffer.sample(generator)
         return self.step(b.obs, b.action, b.reward, b.next_obs, b.terminated)
 
@@ -395,12 +392,18 @@ class FusedDDPGUpdate:
         themselves)."""
         if self._native is None:
             return False
+        self._native.step_indices_begin(  # type: ignore[attr-defined]
+            *self._native_step_args(buffer, generator))
+        return True
+
+    def _native_step_args(self, buffer: ReplayBuffer, generator: torch.Generator
+                          ) -> tuple[object, ...]:
+        """The next native step's arguments: the minibatch's rows (the same draw as
+        ``buffer.sample``), the replay storage and the Adam step counts, counted on."""
         idx = buffer.sample_indices(generator)
         self.critic_opt.steps += 1
         self.actor_opt.steps += 1
-        self._native.step_indices_begin(  # type: ignore[attr-defined]
-            idx, *buffer.storage(), self.actor_opt.steps, self.critic_opt.steps)
-        return True
+        return (idx, *buffer.storage(), self.actor_opt.steps, self.critic_opt.steps)
 
     def wait(self) -> torch.Tensor:
         """The losses of the update :meth:`begin_step_replay` started, once it is done

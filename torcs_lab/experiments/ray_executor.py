@@ -51,7 +51,7 @@ from torcs_lab.experiments.queue import (
 from torcs_lab.experiments.storage import Storage
 from torcs_lab.experiments.workers import default_stale_s, process_space
 from torcs_lab.paths import results_dir
-from torcs_lab.training.cores import ENV_UPDATE_THREAD
+from torcs_lab.training.cores import ENV_UPDATE_THREAD, environment
 
 EVENT_FLUSH_S = 0.25  # how often a task sends its events and asks whether to stop
 
@@ -158,9 +158,9 @@ def train_run_task(spec: TaskSpec, hub: Any) -> dict[str, Any]:
 
     entered = time.time()
     # the update thread (torcs_lab.training.cores) wants a core of its own: never in a task
-    # given fewer than two, whatever the node's environment says
-    if ray.get_runtime_context().get_assigned_resources().get("CPU", 1.0) < 2:
-        os.environ[ENV_UPDATE_THREAD] = "off"
+    # given fewer than two, whatever the node's environment says (for this task only: Ray
+    # reuses the worker process)
+    one_core = ray.get_runtime_context().get_assigned_resources().get("CPU", 1.0) < 2
     node_id = ray.get_runtime_context().get_node_id()
     address = ray.util.get_node_ip_address()
     worker_id = ray_worker_id(node_id, spec.key)
@@ -171,7 +171,8 @@ def train_run_task(spec: TaskSpec, hub: Any) -> dict[str, Any]:
     # The driver's Ctrl-C reaches a running task as ray.cancel: Ray calls the SIGINT
     # handler of the task's main thread, this one: the first asks the run to stop cleanly,
     # a second interrupts it (the local executor's rule).
-    with _signals(stop):
+    with _signals(stop), (environment(ENV_UPDATE_THREAD, "off") if one_core
+                          else contextlib.nullcontext()):
         engine = open_engine(spec.db_url)
         try:
             revived = take_over_dead_attempt(

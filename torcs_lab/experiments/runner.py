@@ -66,7 +66,7 @@ from torcs_lab.experiments.storage import (
 from torcs_lab.experiments.workers import default_stale_s, new_worker_id
 from torcs_lab.paths import REPO_ROOT
 from torcs_lab.training.checkpoints import CheckpointError
-from torcs_lab.training.cores import ENV_RUNS_AT_ONCE
+from torcs_lab.training.cores import ENV_RUNS_AT_ONCE, environment
 
 ENV_TRAINER = "TORCS_LAB_TRAINER"
 ENV_HEARTBEAT_S = "TORCS_LAB_HEARTBEAT_S"
@@ -373,16 +373,9 @@ def run_runs(
     ]
     # each worker's trainer takes a second core for its update thread only if there are
     # two per run (torcs_lab.training.cores); spawned children copy the environment
-    before = os.environ.get(ENV_RUNS_AT_ONCE)
-    os.environ[ENV_RUNS_AT_ONCE] = str(workers)
-    try:
+    with environment(ENV_RUNS_AT_ONCE, str(workers)):
         for p in procs:
             p.start()
-    finally:
-        if before is None:
-            os.environ.pop(ENV_RUNS_AT_ONCE, None)
-        else:
-            os.environ[ENV_RUNS_AT_ONCE] = before
     finished: dict[int, str] = {}
 
     def drain(timeout: float) -> None:

@@ -17,7 +17,9 @@ process, 0.91-1.05x (median ~1.0), while it holds a second core.
 
 from __future__ import annotations
 
+import contextlib
 import os
+from collections.abc import Iterator
 
 ENV_UPDATE_THREAD = "TORCS_LAB_UPDATE_THREAD"
 ENV_RUNS_AT_ONCE = "TORCS_LAB_RUNS_AT_ONCE"
@@ -51,3 +53,19 @@ def update_thread_wanted(runs_at_once: int | None = None) -> bool:
         if runs_at_once < 1:
             raise ValueError(f"{ENV_RUNS_AT_ONCE}={raw!r}: want a positive integer")
     return usable_cpus() >= 2 * runs_at_once
+
+
+@contextlib.contextmanager
+def environment(name: str, value: str) -> Iterator[None]:
+    """``os.environ[name] = value`` for the ``with`` block, then as it was (the local
+    executor's count for the workers it spawns; a Ray task's setting, whose worker process
+    Ray reuses for later tasks)."""
+    before = os.environ.get(name)
+    os.environ[name] = value
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = before

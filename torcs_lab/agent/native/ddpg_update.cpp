@@ -660,7 +660,7 @@ class Update {
     settle();
     gather(idx, obs, action, reward, next_obs, terminated);
     return run_step(batch_in_[0], batch_in_[1], batch_in_[2], batch_in_[3], batch_in_[4],
-                actor_step, critic_step);
+                    actor_step, critic_step);
   }
 
   // step_indices on this object's own thread: the batch is gathered now (so the caller may
@@ -692,8 +692,6 @@ class Update {
     }
     return losses_;
   }
-
-  bool in_flight() const { return state_.load(std::memory_order_acquire) == kRunning; }
 
   ~Update() {
     if (worker_.joinable()) {
@@ -786,7 +784,7 @@ class Update {
       }
       try {
         run_step(batch_in_[0], batch_in_[1], batch_in_[2], batch_in_[3], batch_in_[4],
-             job_actor_step_, job_critic_step_);
+                 job_actor_step_, job_critic_step_);
       } catch (const std::exception& e) {
         error_ = e.what();
       }
@@ -800,8 +798,8 @@ class Update {
   std::atomic<int> state_{kIdle};
   // How long a wait spins before it sleeps: longer than an update, because a sleeping thread
   // is woken by the kernel 0.2-0.4 ms later on a VM (measured), a spinning one at once. It
-  // holds a core meanwhile: the trainer uses this thread only when the machine has one to
-  // spare (torcs_lab.training.trainer).
+  // holds a core meanwhile, which is why the trainer uses this thread only when asked to
+  // (torcs_lab.training.cores).
   std::chrono::nanoseconds spin_{std::chrono::milliseconds(20)};
   int64_t job_actor_step_ = 0, job_critic_step_ = 0, job_rows_ = 0;
   const float* job_params_ = nullptr;
@@ -1371,7 +1369,6 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
       .def("step_indices_begin", &Update::step_indices_begin,
            py::call_guard<py::gil_scoped_release>())
       .def("step_wait", &Update::step_wait, py::call_guard<py::gil_scoped_release>())
-      .def("in_flight", &Update::in_flight)
       .def("actor", &Update::actor, py::call_guard<py::gil_scoped_release>())
       .def("step_recorded", &Update::step_recorded)
       .def("set_recording", &Update::set_recording)
