@@ -265,6 +265,8 @@ def run_bench(steps: int, runs: int, repeats: int, warmup: int, track: str,
     """
     say = progress or (lambda _msg: None)
     single, parallel, learner, inline, threaded = [], [], [], [], []
+    # what the trainer would do by default, alone and as one of `runs` at once
+    thread_single, thread_parallel = update_thread_wanted(1), update_thread_wanted(runs)
     memory: dict[str, Any] = {}
     t0 = time.monotonic()
     info = machine_info()
@@ -279,11 +281,11 @@ def run_bench(steps: int, runs: int, repeats: int, warmup: int, track: str,
         say(f"repeat {r + 1}/{repeats}: 1 run, the update thread ...")
         threaded.append(measure(steps, 1, warmup, track, buffer_size,
                                 update_thread=True)["steps_per_s"])
-        single.append(threaded[-1] if update_thread_wanted(1) else inline[-1])
+        single.append(threaded[-1] if thread_single else inline[-1])
         if runs > 1:
             say(f"repeat {r + 1}/{repeats}: {runs} runs in parallel ...")
             parallel.append(measure(steps, runs, warmup, track, buffer_size,
-                                    update_thread=update_thread_wanted(runs))["steps_per_s"])
+                                    update_thread=thread_parallel)["steps_per_s"])
     say("interleaved: the loop with the update thread, without it, and the learner alone, "
         f"in turns of {INTERLEAVE_BLOCK} steps ...")
     interleaved = measure_interleaved(3 * steps, warmup, track)
@@ -304,8 +306,8 @@ def run_bench(steps: int, runs: int, repeats: int, warmup: int, track: str,
         "parallel_steps_per_s": p_med,
         "parallel_ratio": (p_med / s_med) if p_med and s_med else None,
         "learner_only_steps_per_s": l_med,
-        "update_thread": {"single": update_thread_wanted(1),
-                          "parallel": update_thread_wanted(runs) if runs > 1 else None},
+        "update_thread": {"single": thread_single,
+                          "parallel": thread_parallel if runs > 1 else None},
         "interleaved": interleaved,
         "inline_update_steps_per_s": i_med,
         "update_thread_steps_per_s": t_med,
