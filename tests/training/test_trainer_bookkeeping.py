@@ -67,9 +67,10 @@ TD3_AGENT = {"warmup_steps": 50, "buffer_size": 2000, "actor_hidden": [32, 32],
              "target_noise": 0.2}
 
 
-@pytest.mark.parametrize("agent", ["ddpg", "td3"])
+@pytest.mark.parametrize("agent", ["ddpg", "td3", "noisy-sensors"])
 def test_stop_then_resume_continues_identically(tmp_path: Path, agent: str) -> None:
-    cfg = _config() if agent == "ddpg" else _config(agent=TD3_AGENT)
+    cfg = {"ddpg": _config, "td3": lambda: _config(agent=TD3_AGENT),
+           "noisy-sensors": lambda: _config(observation_noise=0.05)}[agent]()
     whole = LocalRunContext(checkpoint_dir=tmp_path / "whole")
     _trainer().train(cfg, whole)
 
@@ -92,6 +93,28 @@ def test_stop_then_resume_continues_identically(tmp_path: Path, agent: str) -> N
         [(e.index, e.global_step, e.track, e.length) for e in whole.episodes]
     assert [e.episode_return for e in both] == pytest.approx(
         [e.episode_return for e in whole.episodes], rel=1e-6)
+
+
+def test_observation_noise_reaches_what_the_agent_sees_and_stores(tmp_path: Path) -> None:
+    import torch
+
+    replays = {}
+    for sd in (0.0, 0.05):
+        cfg = _config(steps=120, observation_noise=sd)
+        _trainer().train(cfg, LocalRunContext(checkpoint_dir=tmp_path / str(sd)))
+        replays[sd] = torch.load(tmp_path / str(sd) / "latest.pt",
+                                 weights_only=False)["replay"]
+    clean, noisy = replays[0.0], replays[0.05]
+    # the first row's observation is the reset's, whatever the agent did: only the noise
+    # tells the two runs' rows apart there
+    diff = (noisy["obs"][0] - clean["obs"][0]).numpy()
+    assert 0.02 < float(diff.std()) < 0.1 and abs(float(diff.mean())) < 0.03
+    # each stored next observation is the next row's observation: one draw per reading
+    n = int(noisy["size"])
+    assert torch.equal(noisy["next_obs"][: n - 2][:5], noisy["obs"][1:6])
+    assert _config(observation_noise=0.05).config_hash() != _config().config_hash()
+    with pytest.raises(ValueError, match="observation_noise"):
+        _config(observation_noise=-0.1)
 
 
 def test_resume_with_another_config_is_refused(tmp_path: Path) -> None:

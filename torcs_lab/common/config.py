@@ -372,6 +372,14 @@ class RunConfig(_Strict):
     """The run's first episodes, up to this many env steps, are driven by the scripted
     driver (a target speed per episode, braking above it) instead of the agent; their
     transitions fill the replay like the agent's own (``torcs_lab.training.warmup``)."""
+    observation_noise: Annotated[float, Field(ge=0)] = 0.0
+    """Beyond the paper, 0 (off) by default: in training episodes every dim of the agent's
+    observation vector (scaled as ``torcs_lab.agent.observation`` says: range finders / 200
+    m, speeds / 300 km/h, ...) gets independent N(0, observation_noise) noise, drawn from
+    the run's generator, and the replay stores what the agent saw. Noisy sensors as a
+    regulariser against fitting the five training tracks' exact readings (the SCR
+    championship's servers add sensor noise too); evaluations and ``drive`` see clean
+    sensors."""
     episode: EpisodeSchedule = EpisodeSchedule()
     termination: Termination = Termination()
     sensors: Sensors = Sensors()
@@ -393,7 +401,8 @@ class RunConfig(_Strict):
     the experiment was written for (see ``scaled_to``); 1.0 when it did not."""
 
     _added_fields = frozenset({"eval_every", "eval_train_tracks", "schedule_scale", "pedals",
-                                "scripted_warmup_steps", "full_lock_kmh"})
+                                "scripted_warmup_steps", "full_lock_kmh",
+                                "observation_noise"})
 
     @model_validator(mode="after")
     def _noise_fits_the_action(self) -> RunConfig:

@@ -212,6 +212,13 @@ class DDPGTrainer:
         device = self.device
         builder = make_observation_builder(config)
         agent, state, rng = self._restore(config, ctx, builder.dim, device)
+        noise_sd = config.observation_noise
+
+        def sensed(obs: dict[str, Any]) -> np.ndarray:
+            x = builder.build(obs)
+            if noise_sd > 0.0:  # drawn from the run's generator: a resume replays it
+                x += rng.normal(0.0, noise_sd, x.shape).astype(np.float32)
+            return x
         self.last_stats = stats = TrainStats()
         if state.global_step >= config.steps:
             return  # already finished: nothing to do (a resume of a complete run)
@@ -251,7 +258,7 @@ class DDPGTrainer:
                     obs, info = env.reset(seed=episode_seed(config.seed, k),
                                           options={"track": track})
                     start_dist = float(obs["distRaced"][0])
-                    x = builder.build(obs)
+                    x = sensed(obs)
                     monitor.reset()
                     agent.episode_start()
                     # overlap: send the action, update while the simulator runs the step,
@@ -275,7 +282,7 @@ class DDPGTrainer:
                         else:
                             obs, _, env_done, _, info = env.step(action)
                         r = reward_fn(obs)
-                        x2 = builder.build(obs)
+                        x2 = sensed(obs)
                         n += 1
                         state.global_step += 1
                         ep_return += r
