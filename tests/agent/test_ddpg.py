@@ -408,3 +408,30 @@ def test_device_and_shape_errors() -> None:
     with pytest.raises(ValueError, match="agent.noise.sigma has 2 values"):
         DDPGAgent(OBS, LOW, HIGH, AgentConfig(noise=NoiseConfig(sigma=[0.1, 0.2])))
 
+
+
+@pytest.mark.parametrize("impl", ["autograd", "python", "native", "td3"])
+def test_a_learning_rate_scale_is_the_scaled_learning_rates(impl: str) -> None:
+    """``set_lr_scale(0.3)`` runs the updates exactly as an agent configured with 0.3 times
+    both learning rates (on each update implementation; TD3's second critic too)."""
+    if impl == "native" and native.load() is None:
+        pytest.skip(f"native update: {native.status()[1]}")
+    td3 = dict(twin_critics=True, policy_delay=2, target_noise=0.2) if impl == "td3" else {}
+    impl_name = "autograd" if impl == "td3" else impl
+    base = small_config(**td3)
+    scaled = make_agent(base, impl=impl_name)
+    scaled.set_lr_scale(0.3)
+    configured = make_agent(small_config(actor_lr=base.actor_lr * 0.3,
+                                         critic_lr=base.critic_lr * 0.3, **td3), impl=impl_name)
+    plain = make_agent(base, impl=impl_name)
+    runs = [run(a, StandInEnv(0), 90)[1] for a in (scaled, configured, plain)]
+    assert len(runs[0]) > 0
+    losses = [np.array([m["critic_loss"] for m in ms]) for ms in runs]
+    np.testing.assert_allclose(losses[0], losses[1], rtol=1e-5, atol=1e-7)
+    assert not np.allclose(losses[0], losses[2], rtol=1e-3)
+    for net in ("actor", "critic", "actor_target", "critic_target"):
+        for p, q in zip(getattr(scaled, net).parameters(), getattr(configured, net).parameters(),
+                        strict=True):
+            torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-7)
+    with pytest.raises(ValueError, match="scale"):
+        scaled.set_lr_scale(0.0)

@@ -67,10 +67,15 @@ TD3_AGENT = {"warmup_steps": 50, "buffer_size": 2000, "actor_hidden": [32, 32],
              "target_noise": 0.2}
 
 
-@pytest.mark.parametrize("agent", ["ddpg", "td3", "noisy-sensors"])
+LR_DECAY_AGENT = {"warmup_steps": 50, "buffer_size": 2000, "actor_hidden": [32, 32],
+                  "critic_hidden": [32, 32], "lr_decay_to": 0.1}
+
+
+@pytest.mark.parametrize("agent", ["ddpg", "td3", "noisy-sensors", "lr-decay"])
 def test_stop_then_resume_continues_identically(tmp_path: Path, agent: str) -> None:
     cfg = {"ddpg": _config, "td3": lambda: _config(agent=TD3_AGENT),
-           "noisy-sensors": lambda: _config(observation_noise=0.05)}[agent]()
+           "noisy-sensors": lambda: _config(observation_noise=0.05),
+           "lr-decay": lambda: _config(steps=2500, agent=LR_DECAY_AGENT)}[agent]()
     whole = LocalRunContext(checkpoint_dir=tmp_path / "whole")
     _trainer().train(cfg, whole)
 
@@ -115,6 +120,28 @@ def test_observation_noise_reaches_what_the_agent_sees_and_stores(tmp_path: Path
     assert _config(observation_noise=0.05).config_hash() != _config().config_hash()
     with pytest.raises(ValueError, match="observation_noise"):
         _config(observation_noise=-0.1)
+
+
+def test_the_learning_rates_fall_with_the_runs_steps(tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    from torcs_lab.agent.ddpg import DDPGAgent
+    from torcs_lab.training.parts import LR_SCALE_EVERY, lr_scale
+
+    cfg = _config(steps=2500, agent=LR_DECAY_AGENT)
+    assert [lr_scale(cfg, s) for s in (0, 999, 1000, 2499, 2500, 9000)] == pytest.approx(
+        [1.0, 1.0, 0.64, 0.28, 0.28, 0.1])
+    assert lr_scale(_config(), 400) == 1.0 and LR_SCALE_EVERY == 1000
+    seen: list[float] = []
+    real = DDPGAgent.set_lr_scale
+    monkeypatch.setattr(DDPGAgent, "set_lr_scale",
+                        lambda self, f: (seen.append(f), real(self, f))[1])
+    _trainer().train(cfg, LocalRunContext(checkpoint_dir=tmp_path))
+    # every episode starts at its step's value, and each 1,000-step mark moves it on
+    assert sorted(set(seen), reverse=True) == pytest.approx([1.0, 0.64, 0.28])
+    assert seen == sorted(seen, reverse=True)
+    seen.clear()
+    _trainer().train(_config(steps=300), LocalRunContext(checkpoint_dir=tmp_path / "const"))
+    assert seen == []  # constant learning rates (the default): never called
 
 
 def test_resume_with_another_config_is_refused(tmp_path: Path) -> None:

@@ -273,6 +273,24 @@ class DDPGAgent:
             a = a + self.noise_scale() * self.noise.sample()
         return np.clip(a, self.action_low, self.action_high).astype(np.float32, copy=False)
 
+    def set_lr_scale(self, scale: float) -> None:
+        """Run the following updates at ``scale`` times the configured learning rates
+        (``actor_lr``, ``critic_lr``; TD3's second critic too), on every update
+        implementation. The trainer's schedule (``AgentConfig.lr_decay_to``) calls it; the
+        scale is not saved, the caller sets it again after a load."""
+        if not scale > 0:
+            raise ValueError(f"learning-rate scale {scale!r} must be > 0")
+        self.settle()
+        cfg = self.config
+        actor_lr, critic_lr = cfg.actor_lr * scale, cfg.critic_lr * scale
+        if self._fused is not None:
+            self._fused.set_learning_rates(actor_lr, critic_lr)
+            return
+        for opt, lr in ((self.actor_opt, actor_lr), (self.critic_opt, critic_lr),
+                        (self.critic2_opt, critic_lr)):
+            for group in opt.param_groups if opt is not None else ():
+                group["lr"] = lr
+
     def episode_start(self) -> None:
         """Call at the start of every episode: resets OU state, resamples parameter noise
         (and forgets an n-step tail of an episode that ended without ``observe`` saying so,

@@ -411,6 +411,12 @@ class FusedDDPGUpdate:
         assert self._native is not None, "wait() without the native backend"
         return self._native.step_wait()  # type: ignore[attr-defined]
 
+    def set_learning_rates(self, actor_lr: float, critic_lr: float) -> None:
+        """The Adam learning rates of the following updates (either backend)."""
+        self.actor_opt.lr, self.critic_opt.lr = float(actor_lr), float(critic_lr)
+        if self._native is not None:
+            self._native.set_learning_rates(actor_lr, critic_lr)  # type: ignore[attr-defined]
+
     def keep_grads(self, on: bool = True) -> None:
         """Make the native backend also write the weight gradients into ``actor_grad`` /
         ``critic_grad`` (for tests; it normally keeps each block of them in cache only, and

@@ -340,10 +340,15 @@ class AgentConfig(_Strict):
     preact_penalty: Annotated[float, Field(ge=0)] = 0.0
     n_step: Annotated[int, Field(ge=1, le=100)] = 1
     inverting_gradients: bool = False
+    lr_decay_to: Annotated[float, Field(gt=0, le=1)] = 1.0
+    """Beyond the paper, 1 (constant learning rates) by default: both learning rates fall
+    linearly with the run's steps, from ``actor_lr`` / ``critic_lr`` at step 0 to
+    ``lr_decay_to`` times them at the run's last step (``torcs_lab.training.parts.lr_scale``),
+    so the policy that ends the run has stopped moving far between evaluations."""
 
     _added_fields = frozenset({"twin_critics", "policy_delay", "target_noise",
                                "target_noise_clip", "preact_penalty", "n_step",
-                               "inverting_gradients"})
+                               "inverting_gradients", "lr_decay_to"})
 
     @property
     def td3(self) -> bool:

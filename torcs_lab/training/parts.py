@@ -24,6 +24,22 @@ def episode_seed(seed: int, episode: int) -> int:
     return (seed * 1_000_003 + episode) % (2**31)
 
 
+LR_SCALE_EVERY = 1_000
+"""The learning-rate schedule moves in steps of this many env steps (one call per step
+would cost more than it changes)."""
+
+
+def lr_scale(config: RunConfig, step: int) -> float:
+    """The learning rates' multiplier after ``step`` env steps (``agent.lr_decay_to``):
+    linear from 1 at step 0 to ``lr_decay_to`` at ``config.steps``, held between multiples
+    of ``LR_SCALE_EVERY``, so that a resumed run picks up the same value from its step."""
+    end = config.agent.lr_decay_to
+    if end == 1.0:
+        return 1.0
+    at = min(step - step % LR_SCALE_EVERY, config.steps)
+    return 1.0 - (1.0 - end) * at / config.steps
+
+
 @dataclass
 class TrainStats:
     """What the last ``train`` call did (read by ``bench train``)."""

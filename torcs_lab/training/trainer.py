@@ -45,9 +45,11 @@ from torcs_lab.common.summaries import SMOOTHING_EPISODES, evaluation_score
 from torcs_lab.training import checkpoints as ckpt
 from torcs_lab.training.cores import update_thread_wanted
 from torcs_lab.training.parts import (
+    LR_SCALE_EVERY,
     ProgressBar,
     TrainStats,
     episode_seed,
+    lr_scale,
     make_agent,
     make_env,
     make_observation_builder,
@@ -213,6 +215,7 @@ class DDPGTrainer:
         builder = make_observation_builder(config)
         agent, state, rng = self._restore(config, ctx, builder.dim, device)
         noise_sd = config.observation_noise
+        lr_decays = config.agent.lr_decay_to != 1.0
 
         def sensed(obs: dict[str, Any]) -> np.ndarray:
             x = builder.build(obs)
@@ -261,6 +264,8 @@ class DDPGTrainer:
                     x = sensed(obs)
                     monitor.reset()
                     agent.episode_start()
+                    if lr_decays:  # from the step alone: a resumed run sets the same
+                        agent.set_lr_scale(lr_scale(config, state.global_step))
                     # overlap: send the action, update while the simulator runs the step,
                     # then read its observation (that update cannot see this step yet)
                     split = hasattr(env, "send_action") and hasattr(env, "receive")
@@ -305,6 +310,8 @@ class DDPGTrainer:
                             stats.learn_start = time.monotonic()
                             stats.learn_start_step = stats.steps + n
                         x = x2
+                        if lr_decays and state.global_step % LR_SCALE_EVERY == 0:
+                            agent.set_lr_scale(lr_scale(config, state.global_step))
                         if n % HEARTBEAT_EVERY == 0:
                             ctx.heartbeat()
                         if state.global_step % PROGRESS_EVERY == 0:

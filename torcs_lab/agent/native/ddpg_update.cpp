@@ -853,6 +853,15 @@ class Update {
     pen_ = static_cast<float>(p);
   }
 
+  // The learning rates of the following steps (AgentConfig.lr_decay_to: the trainer lowers
+  // them as the run goes on).
+  void set_learning_rates(double actor_lr, double critic_lr) {
+    settle();
+    TORCH_CHECK(actor_lr > 0.0 && critic_lr > 0.0, "learning rates must be > 0");
+    an_.lr = static_cast<float>(actor_lr);
+    cn_.lr = static_cast<float>(critic_lr);
+  }
+
   // AgentConfig.inverting_gradients: outputs clamp(u, -1, 1) instead of tanh(u), and the
   // actor's gradient through them inverted at the bounds (Hausknecht & Stone 2016)
   void set_output_clip(bool on) {
@@ -1375,6 +1384,7 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
       .def("set_keep_grads", &Update::set_keep_grads)
       .def("set_preact_penalty", &Update::set_preact_penalty)
       .def("set_output_clip", &Update::set_output_clip)
+      .def("set_learning_rates", &Update::set_learning_rates)
       .def("products", &Update::products);
   m.def("time_gemm", &time_gemm, py::arg("ta"), py::arg("tb"), py::arg("m"), py::arg("n"),
         py::arg("k"), py::arg("lda"), py::arg("ldb"), py::arg("ldc"), py::arg("beta") = 0.0,
