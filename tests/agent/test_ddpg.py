@@ -435,3 +435,27 @@ def test_a_learning_rate_scale_is_the_scaled_learning_rates(impl: str) -> None:
             torch.testing.assert_close(p, q, rtol=1e-5, atol=1e-7)
     with pytest.raises(ValueError, match="scale"):
         scaled.set_lr_scale(0.0)
+
+
+@pytest.mark.parametrize("n_step", [1, 3])
+def test_a_mirrored_replay_stores_each_row_and_its_mirror_image(n_step: int) -> None:
+    from torcs_lab.agent.replay import ReplayMirror
+
+    perm = np.arange(OBS)[::-1].copy()
+    sign = np.where(np.arange(OBS) % 2 == 0, -1.0, 1.0).astype(np.float32)
+    mirror = ReplayMirror(perm, sign, np.array([-1.0, 1.0, 1.0], np.float32))
+    plain, mirrored = make_agent(small_config(n_step=n_step)), make_agent(small_config(
+        n_step=n_step))
+    mirrored.mirror = mirror
+    run(plain, StandInEnv(0), 30)
+    run(mirrored, StandInEnv(0), 30)
+    p, m = plain.buffer.state_dict(), mirrored.buffer.state_dict()
+    assert int(m["size"]) == 2 * int(p["size"]) > 0
+    for k in ("obs", "action", "reward", "next_obs", "terminated", "truncated"):
+        torch.testing.assert_close(m[k][0::2], p[k])  # as driven, in order
+    torch.testing.assert_close(m["obs"][1::2], p["obs"][:, perm] * torch.from_numpy(sign))
+    torch.testing.assert_close(m["next_obs"][1::2],
+                               p["next_obs"][:, perm] * torch.from_numpy(sign))
+    torch.testing.assert_close(m["action"][1::2], p["action"] * torch.tensor([-1.0, 1, 1]))
+    for k in ("reward", "terminated", "truncated"):
+        torch.testing.assert_close(m[k][1::2], p[k])

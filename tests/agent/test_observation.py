@@ -92,3 +92,40 @@ def test_errors_name_the_problem() -> None:
     obs = scr_obs(track=np.zeros(18, np.float32))
     with pytest.raises(ValueError, match="track"):
         ObservationBuilder().build(obs)
+
+
+def _mirrored_scr(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The sensor dict of the same moment with left and right swapped, written out by hand."""
+    out = dict(obs)
+    for k in ("angle", "trackPos", "speedY"):
+        out[k] = -obs[k]
+    out["track"] = obs["track"][::-1].copy()  # the default angles: -90 .. 90 deg
+    w = obs["wheelSpinVel"]
+    out["wheelSpinVel"] = np.array([w[1], w[0], w[3], w[2]], dtype=np.float32)
+    return out
+
+
+@pytest.mark.parametrize("mask", ["all", "even", "odd"])
+def test_the_mirror_map_is_the_mirrored_sensors(mask: str) -> None:
+    from torcs_lab.common.sensors import DEFAULT_ANGLES
+
+    b = ObservationBuilder(mask)
+    perm, sign = b.mirror(DEFAULT_ANGLES)
+    x = b.build(scr_obs())
+    np.testing.assert_array_equal(sign * x[perm], b.build(_mirrored_scr(scr_obs())))
+    np.testing.assert_array_equal(sign * (sign * x[perm])[perm], x)  # twice: as it was
+    off = b.build(scr_obs(track=np.full(19, -1.0, np.float32)))  # the off-road sentinel stays
+    assert np.all((sign * off[perm])[[i for i, n in enumerate(b.names) if "track[" in n]] == -1)
+
+
+def test_a_lopsided_selection_has_no_mirror() -> None:
+    from torcs_lab.common.config import RunConfig
+    from torcs_lab.common.sensors import DEFAULT_ANGLES
+
+    b = ObservationBuilder("custom", ["track", "trackPos"], [3, 9, 15, 10])
+    with pytest.raises(ValueError, match=r"range finder 10 .*mirror"):
+        b.mirror(DEFAULT_ANGLES)
+    sensors = {"mask": "custom", "fields": ["track", "trackPos"], "track_indices": [3, 9, 15, 10]}
+    with pytest.raises(ValueError, match="mirror_replay"):
+        RunConfig(mirror_replay=True, sensors=sensors)
+    RunConfig(mirror_replay=True, sensors={**sensors, "track_indices": [3, 9, 15, 8, 10]})

@@ -71,11 +71,12 @@ LR_DECAY_AGENT = {"warmup_steps": 50, "buffer_size": 2000, "actor_hidden": [32, 
                   "critic_hidden": [32, 32], "lr_decay_to": 0.1}
 
 
-@pytest.mark.parametrize("agent", ["ddpg", "td3", "noisy-sensors", "lr-decay"])
+@pytest.mark.parametrize("agent", ["ddpg", "td3", "noisy-sensors", "lr-decay", "mirrored"])
 def test_stop_then_resume_continues_identically(tmp_path: Path, agent: str) -> None:
     cfg = {"ddpg": _config, "td3": lambda: _config(agent=TD3_AGENT),
            "noisy-sensors": lambda: _config(observation_noise=0.05),
-           "lr-decay": lambda: _config(steps=2500, agent=LR_DECAY_AGENT)}[agent]()
+           "lr-decay": lambda: _config(steps=2500, agent=LR_DECAY_AGENT),
+           "mirrored": lambda: _config(mirror_replay=True)}[agent]()
     whole = LocalRunContext(checkpoint_dir=tmp_path / "whole")
     _trainer().train(cfg, whole)
 
@@ -120,6 +121,21 @@ def test_observation_noise_reaches_what_the_agent_sees_and_stores(tmp_path: Path
     assert _config(observation_noise=0.05).config_hash() != _config().config_hash()
     with pytest.raises(ValueError, match="observation_noise"):
         _config(observation_noise=-0.1)
+
+
+def test_a_mirrored_replay_holds_each_step_twice(tmp_path: Path) -> None:
+    import torch
+
+    _trainer().train(_config(steps=120, mirror_replay=True),
+                     LocalRunContext(checkpoint_dir=tmp_path))
+    replay = torch.load(tmp_path / "latest.pt", weights_only=False)["replay"]
+    assert int(replay["size"]) == 240
+    obs = replay["obs"]
+    # angle, trackPos, speedY change sign; the range finders and wheels swap sides
+    torch.testing.assert_close(obs[1::2, 0], -obs[0::2, 0])
+    torch.testing.assert_close(obs[1::2, 1:20], obs[0::2, 1:20].flip(1))
+    torch.testing.assert_close(obs[1::2, 20], -obs[0::2, 20])
+    torch.testing.assert_close(replay["action"][1::2, 0], -replay["action"][0::2, 0])
 
 
 def test_the_learning_rates_fall_with_the_runs_steps(tmp_path: Path,

@@ -41,7 +41,7 @@ from torcs_lab.agent.fast_update import FlatAdam, FusedDDPGUpdate, flatten_param
 from torcs_lab.agent.files import AgentFileError, fsync_dir, load_failure
 from torcs_lab.agent.networks import Actor, Critic
 from torcs_lab.agent.noise import GaussianNoise, OUNoise, ParamNoise
-from torcs_lab.agent.replay import ReplayBuffer
+from torcs_lab.agent.replay import ReplayBuffer, ReplayMirror
 from torcs_lab.common.config import AgentConfig
 
 CHECKPOINT_FORMAT = 1
@@ -134,6 +134,9 @@ class DDPGAgent:
         self.bootstrap_gamma = float(cfg.gamma) ** int(cfg.n_step)
         # this episode's last n_step (obs, action, reward) not yet stored (n_step > 1)
         self._pending: deque[tuple[np.ndarray, np.ndarray, float]] = deque()
+        # set by the trainer (RunConfig.mirror_replay): each row is stored with its mirror
+        # image too; not part of a checkpoint (the run's config says it again)
+        self.mirror: ReplayMirror | None = None
 
         self._np_rng = np.random.default_rng(self.seed)
         self._gen = torch.Generator().manual_seed(self.seed)
@@ -316,7 +319,7 @@ class DDPGAgent:
         self.total_steps += 1
         n = self.config.n_step
         if n == 1:
-            self.buffer.add(obs, a, float(reward), next_obs, bool(terminated), bool(truncated))
+            self._store(obs, a, float(reward), next_obs, bool(terminated), bool(truncated))
             return
         pending = self._pending
         pending.append((np.array(obs, dtype=np.float32), a, float(reward)))
@@ -336,7 +339,18 @@ class DDPGAgent:
         for _o, _a, r in reversed(self._pending):
             ret = r + gamma * ret
         o, a, _r = self._pending.popleft()
-        self.buffer.add(o, a, ret, next_obs, terminated, truncated)
+        self._store(o, a, ret, next_obs, terminated, truncated)
+
+    def _store(self, obs: np.ndarray, action: np.ndarray, ret: float, next_obs: np.ndarray,
+               terminated: bool, truncated: bool) -> None:
+        """One replay row, and with ``mirror`` its mirror image right after it (the reward
+        of Ganesh et al. and the road are the same mirror-wise: the row is a transition of
+        the mirrored track)."""
+        self.buffer.add(obs, action, ret, next_obs, terminated, truncated)
+        if self.mirror is not None:
+            m = self.mirror
+            self.buffer.add(m.obs(obs), m.action(action), ret, m.obs(next_obs), terminated,
+                            truncated)
 
     # ------------------------------------------------------------------ learning
 

@@ -23,7 +23,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from torcs_lab.common.sensors import STATE_SIZES, select_sensors
+from torcs_lab.common.sensors import (
+    STATE_SIZES,
+    mirror_map,
+    observation_names,
+    select_sensors,
+)
 
 if TYPE_CHECKING:  # pragma: no cover
     from torcs_lab.common.config import Sensors
@@ -47,7 +52,6 @@ class ObservationBuilder:
         src_names: list[str] = []
         take: list[int] = []
         scale: list[float] = []
-        names: list[str] = []
         track_pos: list[int] = []
         offset = 0
         for f in keep:
@@ -58,12 +62,10 @@ class ObservationBuilder:
                 for i in self.track_indices:
                     track_pos.append(len(take))
                     take.append(offset + i)
-                    names.append(f"track[{i}]")
                     scale.append(_SCALES[f])
             else:
                 for j in range(n):
                     take.append(offset + j)
-                    names.append(f if n == 1 else f"{f}[{j}]")
                     scale.append(_SCALES[f])
             offset += n
         self._src_len = offset
@@ -75,8 +77,8 @@ class ObservationBuilder:
         self._has_track = bool(track_pos)
         self._probe = int(self._take[track_pos[0]]) if track_pos else -1  # a raw track index
         self._raw = np.empty(self._src_len, dtype=np.float32)
-        self.names: list[str] = names
-        self.dim: int = len(names)
+        self.names: list[str] = observation_names(mask, fields, track_indices)
+        self.dim: int = len(self.names)
 
     @classmethod
     def from_schema(cls, sensors: Sensors) -> ObservationBuilder:
@@ -100,6 +102,11 @@ class ObservationBuilder:
         if self._has_track and raw[self._probe] < 0.0:
             out[self._track] = -1.0
         return out
+
+    def mirror(self, angles: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+        """(perm, sign) arrays of ``torcs_lab.common.sensors.mirror_map`` for this vector."""
+        perm, sign = mirror_map(self.names, angles)
+        return np.asarray(perm, dtype=np.intp), np.asarray(sign, dtype=np.float32)
 
     def __repr__(self) -> str:
         return f"ObservationBuilder(mask={self.mask!r}, dim={self.dim})"

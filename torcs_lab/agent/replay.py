@@ -29,6 +29,27 @@ class Batch:
 _FIELDS = ("obs", "action", "reward", "next_obs", "terminated", "truncated")
 
 
+@dataclass(frozen=True)
+class ReplayMirror:
+    """How a transition looks driven mirror-wise (left and right swapped): observation dim
+    ``i`` of the mirrored row is ``obs_sign[i] * obs[obs_perm[i]]``, action dim ``j`` is
+    ``action_sign[j] * action[j]``. Built by ``ObservationBuilder.mirror`` and
+    ``torcs_lab.training.parts.make_mirror``; the agent stores both rows
+    (``DDPGAgent.mirror``)."""
+
+    obs_perm: np.ndarray
+    obs_sign: np.ndarray
+    action_sign: np.ndarray
+
+    def obs(self, x: np.ndarray) -> np.ndarray:
+        return (np.asarray(x, dtype=np.float32)[self.obs_perm] * self.obs_sign).astype(
+            np.float32, copy=False)
+
+    def action(self, a: np.ndarray) -> np.ndarray:
+        return (np.asarray(a, dtype=np.float32) * self.action_sign).astype(np.float32,
+                                                                            copy=False)
+
+
 class ReplayBuffer:
     """Ring buffer of ``capacity`` transitions with uniform sampling."""
 

@@ -30,6 +30,8 @@ from torcs_lab.common.sensors import (
     MASKS,
     N_RANGE_FINDERS,
     OBSERVATION_FIELDS,
+    mirror_map,
+    observation_names,
     select_sensors,
 )
 
@@ -385,6 +387,13 @@ class RunConfig(_Strict):
     regulariser against fitting the five training tracks' exact readings (the SCR
     championship's servers add sensor noise too); evaluations and ``drive`` see clean
     sensors."""
+    mirror_replay: bool = False
+    """Beyond the paper, off by default: every transition is stored twice in the replay,
+    as driven and mirror-wise (left and right swapped: angle, trackPos, speedY and steer
+    change sign, the range finders and the left and right wheels swap;
+    ``ObservationBuilder.mirror``), a transition of the mirrored track with the same
+    reward. The five training tracks then teach each corner in both directions. The
+    replay holds half as many steps: raise ``agent.buffer_size`` to keep its window."""
     episode: EpisodeSchedule = EpisodeSchedule()
     termination: Termination = Termination()
     sensors: Sensors = Sensors()
@@ -407,7 +416,7 @@ class RunConfig(_Strict):
 
     _added_fields = frozenset({"eval_every", "eval_train_tracks", "schedule_scale", "pedals",
                                 "scripted_warmup_steps", "full_lock_kmh",
-                                "observation_noise"})
+                                "observation_noise", "mirror_replay"})
 
     @model_validator(mode="after")
     def _noise_fits_the_action(self) -> RunConfig:
@@ -418,6 +427,13 @@ class RunConfig(_Strict):
                 raise ValueError(
                     f"agent.noise.{name} has {n} values; pedals = {self.pedals!r} makes the "
                     f"action ({', '.join(layout.names)}): give 1 or {layout.dim} values")
+        return self
+
+    @model_validator(mode="after")
+    def _mirror_is_possible(self) -> RunConfig:
+        if self.mirror_replay:
+            s = self.sensors
+            mirror_map(observation_names(s.mask, s.fields, s.track_indices), s.angles)
         return self
 
     @field_validator("tracks")

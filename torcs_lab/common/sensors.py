@@ -81,3 +81,49 @@ def observation_dim(mask: str, fields: Sequence[str] | None = None,
     """Length of the observation vector of a mask (29, 16, 15 for all, even, odd)."""
     keep, idx = select_sensors(mask, fields, track_indices)
     return sum(len(idx) if f == "track" else STATE_SIZES[f] for f in keep)
+
+
+def observation_names(mask: str, fields: Sequence[str] | None = None,
+                      track_indices: Sequence[int] | None = None) -> list[str]:
+    """The name of each dimension of a mask's observation vector, in order:
+    ``angle``, ``track[i]``, ``trackPos``, ..., ``wheelSpinVel[j]``, ``rpm``."""
+    keep, idx = select_sensors(mask, fields, track_indices)
+    names: list[str] = []
+    for f in keep:
+        if f == "track":
+            names += [f"track[{i}]" for i in idx]
+        else:
+            n = STATE_SIZES[f]
+            names += [f] if n == 1 else [f"{f}[{j}]" for j in range(n)]
+    return names
+
+
+_MIRRORED_SIGN = ("angle", "trackPos", "speedY")
+_MIRRORED_WHEEL = {0: 1, 1: 0, 2: 3, 3: 2}  # SCR's wheel order: the two front, the two rear
+
+
+def mirror_map(names: Sequence[str], angles: Sequence[float]) -> tuple[list[int], list[float]]:
+    """(perm, sign) such that ``sign[i] * x[perm[i]]`` is dimension ``i`` of the
+    observation of the same moment driven mirror-wise, left and right swapped: the angle
+    to the track axis, the lateral position and the lateral speed change sign, the range
+    finder at angle a reads what the one at -a read (``angles``: the 19 angles sent to
+    SCR), the left and right wheels swap; forward and vertical speed and rpm stay.
+    Raises ValueError when a kept range finder's mirror image is not kept."""
+    index = {name: i for i, name in enumerate(names)}
+    perm, sign = list(range(len(names))), [1.0] * len(names)
+    for i, name in enumerate(names):
+        if name in _MIRRORED_SIGN:
+            sign[i] = -1.0
+        elif name.startswith("track["):
+            k = int(name[len("track["):-1])
+            partner = next((f"track[{j}]" for j, a in enumerate(angles)
+                            if abs(a + angles[k]) < 1e-6), None)
+            if partner not in index:
+                raise ValueError(
+                    f"mirror_replay: the range finder {k} (at {angles[k]} deg) has no mirror "
+                    f"image among the kept ones (one at {-angles[k]} deg); sensors.mask, "
+                    "track_indices and angles must be left-right symmetric")
+            perm[i] = index[partner]
+        elif name.startswith("wheelSpinVel["):
+            perm[i] = index[f"wheelSpinVel[{_MIRRORED_WHEEL[int(name[13:-1])]}]"]
+    return perm, sign

@@ -101,6 +101,19 @@ def resume_agent(path: Path, device: str) -> Any:
     return first
 
 
+def make_mirror(config: RunConfig, builder: Any) -> Any:
+    """The replay's mirror map for ``config`` (``mirror_replay``; None when off): the
+    builder's observation map, and the steer changes sign (the pedals stay)."""
+    if not config.mirror_replay:
+        return None
+    from torcs_lab.agent.replay import ReplayMirror
+
+    perm, sign = builder.mirror(config.sensors.angles)
+    names = action_layout(config.pedals).names
+    action_sign = np.array([-1.0 if n == "steer" else 1.0 for n in names], dtype=np.float32)
+    return ReplayMirror(perm, sign, action_sign)
+
+
 def make_observation_builder(config: RunConfig) -> Any:
     from torcs_lab.agent import ObservationBuilder
 

@@ -52,6 +52,7 @@ from torcs_lab.training.parts import (
     lr_scale,
     make_agent,
     make_env,
+    make_mirror,
     make_observation_builder,
     resume_agent,
     simulator_errors,
@@ -214,6 +215,7 @@ class DDPGTrainer:
         device = self.device
         builder = make_observation_builder(config)
         agent, state, rng = self._restore(config, ctx, builder.dim, device)
+        agent.mirror = make_mirror(config, builder)
         noise_sd = config.observation_noise
         lr_decays = config.agent.lr_decay_to != 1.0
 
