@@ -54,6 +54,19 @@ torcs-lab run beyond --variant paper --seeds 0,1,2 --workers 2 --db "$DB"   # ru
 # a candidate beside the ablation (2026-12-21): half the centre penalty, runs 94-96
 torcs-lab run beyond --variant unscaled-5step-invert-half-centre --seeds 0,1,2 --workers 2 \
   --db "$DB"
+# three more (2026-12-21): sensor noise (runs 97-99), learning-rate decay (100-102; run103,
+# its seed 3, was stopped at 140,695 steps), mirrored replay (104-106)
+for v in unscaled-5step-invert-noisy-sensors unscaled-5step-invert-lr-decay \
+    unscaled-5step-invert-mirrored; do
+  torcs-lab run beyond --variant "$v" --seeds 0,1,2 --workers 2 --db "$DB"
+done
+CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
+  -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
+  -v unscaled-5step-invert-mirrored"
+# shellcheck disable=SC2086
+torcs-lab scorecard beyond --steps 300000 $CANDIDATES --db "$DB"
+# shellcheck disable=SC2086
+torcs-lab scorecard beyond --steps 300000 $CANDIDATES --pick train-best --db "$DB"
 torcs-lab baseline --driver berniw,inferno --laps 2 --db "$DB" \
   --tracks g-track-1,forza,aalborg,alpine-1,wheel-1,g-track-2,e-track-3,ruudskogen,street-1
 torcs-lab report --experiment beyond --db "$DB" --out-dir results/beyond
