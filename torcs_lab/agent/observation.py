@@ -49,15 +49,12 @@ class ObservationBuilder:
         self.track_indices: list[int] = tidx if "track" in keep else []
 
         # Plan: concatenate the kept fields in full, then one gather + one multiply.
-        src_names: list[str] = []
         take: list[int] = []
         scale: list[float] = []
         track_pos: list[int] = []
         offset = 0
         for f in keep:
             n = STATE_SIZES[f]
-            for j in range(n):
-                src_names.append(f if n == 1 else f"{f}[{j}]")
             if f == "track":
                 for i in self.track_indices:
                     track_pos.append(len(take))

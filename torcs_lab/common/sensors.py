@@ -125,5 +125,6 @@ def mirror_map(names: Sequence[str], angles: Sequence[float]) -> tuple[list[int]
                     "track_indices and angles must be left-right symmetric")
             perm[i] = index[partner]
         elif name.startswith("wheelSpinVel["):
-            perm[i] = index[f"wheelSpinVel[{_MIRRORED_WHEEL[int(name[13:-1])]}]"]
+            wheel = _MIRRORED_WHEEL[int(name[len("wheelSpinVel["):-1])]
+            perm[i] = index[f"wheelSpinVel[{wheel}]"]
     return perm, sign

@@ -34,8 +34,6 @@ def lr_scale(config: RunConfig, step: int) -> float:
     linear from 1 at step 0 to ``lr_decay_to`` at ``config.steps``, held between multiples
     of ``LR_SCALE_EVERY``, so that a resumed run picks up the same value from its step."""
     end = config.agent.lr_decay_to
-    if end == 1.0:
-        return 1.0
     at = min(step - step % LR_SCALE_EVERY, config.steps)
     return 1.0 - (1.0 - end) * at / config.steps
 
