@@ -71,12 +71,14 @@ LR_DECAY_AGENT = {"warmup_steps": 50, "buffer_size": 2000, "actor_hidden": [32, 
                   "critic_hidden": [32, 32], "lr_decay_to": 0.1}
 
 
-@pytest.mark.parametrize("agent", ["ddpg", "td3", "noisy-sensors", "lr-decay", "mirrored"])
+@pytest.mark.parametrize("agent", ["ddpg", "td3", "noisy-sensors", "lr-decay", "mirrored",
+                                   "random-start"])
 def test_stop_then_resume_continues_identically(tmp_path: Path, agent: str) -> None:
     cfg = {"ddpg": _config, "td3": lambda: _config(agent=TD3_AGENT),
            "noisy-sensors": lambda: _config(observation_noise=0.05),
            "lr-decay": lambda: _config(steps=2500, agent=LR_DECAY_AGENT),
-           "mirrored": lambda: _config(mirror_replay=True)}[agent]()
+           "mirrored": lambda: _config(mirror_replay=True),
+           "random-start": lambda: _config(random_start=0.5)}[agent]()
     whole = LocalRunContext(checkpoint_dir=tmp_path / "whole")
     _trainer().train(cfg, whole)
 
@@ -261,3 +263,18 @@ def test_a_kill_between_episode_checkpoints_loses_at_most_the_time_interval(
         [(e.index, e.global_step, e.track, e.length) for e in whole.episodes]
     assert [e.episode_return for e in both] == pytest.approx(
         [e.episode_return for e in whole.episodes], rel=1e-6)
+
+
+def test_a_random_start_episode_keeps_only_the_agents_steps(tmp_path: Path) -> None:
+    """With ``random_start`` the scripted lead-in's steps are simulator time only: the
+    budget, the episodes' lengths and the replay hold the agent's steps."""
+    trainer = _trainer()
+    ctx = LocalRunContext(checkpoint_dir=tmp_path)
+    cfg = _config(steps=300, random_start=1.0)
+    trainer.train(cfg, ctx)
+    assert sum(e.length for e in ctx.episodes) == 300
+    assert trainer.last_stats.lead_in_steps > 0
+    import torch
+
+    replay = torch.load(tmp_path / "latest.pt", weights_only=False)["replay"]
+    assert int(replay["size"]) == 300

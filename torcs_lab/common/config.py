@@ -394,6 +394,13 @@ class RunConfig(_Strict):
     ``ObservationBuilder.mirror``), a transition of the mirrored track with the same
     reward. The five training tracks then teach each corner in both directions. The
     replay holds half as many steps: raise ``agent.buffer_size`` to keep its window."""
+    random_start: Annotated[float, Field(ge=0, le=1)] = 0.0
+    """Beyond the paper, 0 (off) by default: the probability that a training episode starts
+    along the lap instead of on the grid. The scripted driver takes the car from the grid
+    to a distance drawn uniformly over the lap and the agent takes over there; those
+    lead-in steps are not in the budget, the replay or the episode's numbers
+    (``torcs_lab.training.lead_in``). So every corner of the training tracks is seen, not
+    only the first ones that an early-ended episode reaches; evaluations start on the grid."""
     episode: EpisodeSchedule = EpisodeSchedule()
     termination: Termination = Termination()
     sensors: Sensors = Sensors()
@@ -416,7 +423,7 @@ class RunConfig(_Strict):
 
     _added_fields = frozenset({"eval_every", "eval_train_tracks", "schedule_scale", "pedals",
                                 "scripted_warmup_steps", "full_lock_kmh",
-                                "observation_noise", "mirror_replay"})
+                                "observation_noise", "mirror_replay", "random_start"})
 
     @model_validator(mode="after")
     def _noise_fits_the_action(self) -> RunConfig:

@@ -49,6 +49,7 @@ class TrainStats:
     updates: int = 0
     learn_start: float = 0.0  # time.monotonic() at the first gradient update (0: none yet)
     learn_start_step: int = 0  # steps taken in this call before that update
+    lead_in_steps: int = 0  # simulator steps of random-start lead-ins (not in ``steps``)
 
     @property
     def steps_per_s(self) -> float:

@@ -44,6 +44,7 @@ from torcs_lab.common.records import EpisodeRecord, RunContext
 from torcs_lab.common.summaries import SMOOTHING_EPISODES, evaluation_score
 from torcs_lab.training import checkpoints as ckpt
 from torcs_lab.training.cores import update_thread_wanted
+from torcs_lab.training.lead_in import RandomStart, lead_in
 from torcs_lab.training.parts import (
     LR_SCALE_EVERY,
     ProgressBar,
@@ -232,6 +233,7 @@ class DDPGTrainer:
         monitor = TerminationMonitor(config.termination)
         evaluator = PeriodicEvaluator(config, self.env_factory)
         warmup = ScriptedWarmup(config)
+        starts = RandomStart(config)
         evaluator.start(state.global_step)
         recent: deque[float] = deque(state.recent_returns, maxlen=SMOOTHING_WINDOW)
         env_errors, fatal_errors = simulator_errors()
@@ -262,6 +264,17 @@ class DDPGTrainer:
                 try:
                     obs, info = env.reset(seed=episode_seed(config.seed, k),
                                           options={"track": track})
+                    laps_before = -1  # on the grid: every lap is the agent's own
+                    plan = starts.plan(k, _lap_length_m(track))
+                    if plan is not None:
+                        handover = lead_in(env, obs, info, plan)
+                        if handover is None:  # the race ended in the lead-in: the grid
+                            obs, info = env.reset(seed=episode_seed(config.seed, k),
+                                                  options={"track": track})
+                        else:
+                            obs, info = handover.obs, handover.info
+                            stats.lead_in_steps += handover.steps
+                            laps_before = int(info.get("laps", 0) or 0)
                     start_dist = float(obs["distRaced"][0])
                     x = sensed(obs)
                     monitor.reset()
@@ -363,8 +376,8 @@ class DDPGTrainer:
                     termination=reason,
                     # distRaced starts negative behind the start line: count from the reset
                     distance_m=float(info.get("distance_raced", start_dist)) - start_dist,
-                    laps=int(info.get("laps", 0) or 0),
-                    best_lap_s=_opt_float(info.get("best_lap")),
+                    laps=_laps_after(info, laps_before),
+                    best_lap_s=_best_lap_after(info, laps_before),
                     mean_speed_kmh=speed_sum / n if n else 0.0,
                     damage=float(info.get("damage", 0.0) or 0.0),
                     wall_s=stats.loop_end - t0,
@@ -447,6 +460,32 @@ def _warn(ctx: RunContext, message: str) -> None:
 def _mean(values: Any) -> float | None:
     values = list(values)
     return float(sum(values) / len(values)) if values else None
+
+
+def _lap_length_m(track: str) -> float:
+    """The track's lap, from its XML (NaN for a name TORCS does not have: no lead-in)."""
+    from torcs_lab.torcs.tracks import find_track
+
+    try:
+        return float(find_track(track).length_m)
+    except (KeyError, LookupError, ValueError):
+        return math.nan
+
+
+def _laps_after(info: dict[str, Any], laps_before: int) -> int:
+    """Line crossings since the agent took over (``laps_before`` -1: from the grid)."""
+    laps = int(info.get("laps", 0) or 0)
+    return laps if laps_before < 0 else max(0, laps - laps_before)
+
+
+def _best_lap_after(info: dict[str, Any], laps_before: int) -> float | None:
+    """The best lap the agent drove whole: after a lead-in, the lap in which it took over
+    was partly the scripted driver's and does not count."""
+    if laps_before < 0:
+        return _opt_float(info.get("best_lap"))
+    own = [t for t in (_opt_float(v) for v in list(info.get("lap_times") or [])
+                       [laps_before + 1:]) if t is not None]
+    return min(own) if own else None
 
 
 def _opt_float(v: Any) -> float | None:

@@ -42,13 +42,13 @@ class ScriptedEpisode:
         self._rng = rng
         self._drive = scripted_action
         self._one_pedal = pedals == "one"
-        self._full_lock_kmh = full_lock_kmh
+        self.full_lock_kmh = full_lock_kmh
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         steer, accel, brake = (float(v) for v in self._drive(obs, self.target_kmh))
         steer += STEER_NOISE * float(self._rng.standard_normal())
         # in the agent's units: the env scales the steer down at speed (full_lock_kmh)
-        steer /= steer_scale(float(obs["speedX"][0]), self._full_lock_kmh)
+        steer /= steer_scale(float(obs["speedX"][0]), self.full_lock_kmh)
         steer = min(1.0, max(-1.0, steer))
         if self._one_pedal:
             return np.array([steer, join_pedals(accel, brake)], dtype=np.float32)
