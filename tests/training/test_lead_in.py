@@ -11,9 +11,9 @@ import pytest
 from torcs_lab.common.config import RunConfig
 from torcs_lab.training import checkpoints as ckpt
 from torcs_lab.training.context import LocalRunContext
-from torcs_lab.training.lead_in import LEAD_IN_KMH, RandomStart, lead_in
+from torcs_lab.training.lead_in import LEAD_IN_KMH, RandomStart, lap_length_m, lead_in
 from torcs_lab.training.parts import episode_seed, make_env, make_observation_builder
-from torcs_lab.training.trainer import DDPGTrainer, _lap_length_m
+from torcs_lab.training.trainer import DDPGTrainer
 
 TRAINING_TRACKS = ["g-track-1", "forza", "aalborg", "alpine-1", "wheel-1"]
 
@@ -62,7 +62,7 @@ def test_the_lead_in_takes_the_car_round_every_training_track(torcs_robot: None)
     env = make_env(cfg)
     try:
         for k, track in enumerate(TRAINING_TRACKS):
-            lap = _lap_length_m(track)
+            lap = lap_length_m(track)
             plan = starts.plan(k, lap)
             assert plan is not None
             plan.distance_m = 0.98 * lap
@@ -98,7 +98,7 @@ def test_training_episodes_start_where_the_lead_in_hands_over(torcs_robot: None,
     obs = agent.buffer._np["obs"][:agent.buffer.size]
     speed = obs[:, make_observation_builder(cfg).names.index("speedX")]
     firsts = np.cumsum([0] + [e.length for e in eps[:-1]])
-    assert all(RandomStart(cfg).plan(e.index, _lap_length_m(e.track)) for e in eps)
+    assert all(RandomStart(cfg).plan(e.index, lap_length_m(e.track)) for e in eps)
     assert (speed[firsts] > 0.05).all()  # on the grid the first reading is at a standstill
     for e in eps:  # the agent's own metres (at most ~100 km/h at 10 Hz), not the lead-in's
         assert 0.0 <= e.distance_m < 3.0 * e.length + 10.0

@@ -109,6 +109,16 @@ class RandomStart:
                           ScriptedEpisode(target, rng, self.pedals, self.full_lock_kmh))
 
 
+def lap_length_m(track: str) -> float:
+    """The track's lap, from its XML (NaN for a name TORCS does not have: no lead-in)."""
+    from torcs_lab.torcs.tracks import find_track
+
+    try:
+        return float(find_track(track).length_m)
+    except ValueError:  # UnknownTrackError: a stand-in's made-up track
+        return math.nan
+
+
 def lead_in(env: Any, obs: dict[str, np.ndarray], info: dict[str, Any],
             plan: LeadInPlan) -> Handover | None:
     """Drive ``plan`` from the reset's ``obs``; the handover, or None when the env ended the

@@ -4,6 +4,9 @@ One run = the run's resolved ``RunConfig`` + a ``DDPGAgent`` + a ``TorcsEnv``:
 
 - each episode drives a track drawn from ``config.tracks`` by a seeded RNG (its
   state is checkpointed, so a resumed run draws the same tracks);
+- with ``config.random_start`` an episode may begin where a scripted lead-in leaves
+  the car along the lap (``torcs_lab.training.lead_in``): simulator steps only, not the
+  episode's, the budget's or the replay's;
 - the episode is cut at ``config.episode.limit(k)`` steps (``truncated``: the
   agent bootstraps from the last state), or ends early (``terminated``) by
   ``config.termination`` (turned away from the track axis, off road, no progress)
@@ -44,7 +47,7 @@ from torcs_lab.common.records import EpisodeRecord, RunContext
 from torcs_lab.common.summaries import SMOOTHING_EPISODES, evaluation_score
 from torcs_lab.training import checkpoints as ckpt
 from torcs_lab.training.cores import update_thread_wanted
-from torcs_lab.training.lead_in import RandomStart, lead_in
+from torcs_lab.training.lead_in import RandomStart, lap_length_m, lead_in
 from torcs_lab.training.parts import (
     LR_SCALE_EVERY,
     ProgressBar,
@@ -265,7 +268,7 @@ class DDPGTrainer:
                     obs, info = env.reset(seed=episode_seed(config.seed, k),
                                           options={"track": track})
                     laps_before = -1  # on the grid: every lap is the agent's own
-                    plan = starts.plan(k, _lap_length_m(track))
+                    plan = starts.plan(k, lap_length_m(track))
                     if plan is not None:
                         handover = lead_in(env, obs, info, plan)
                         if handover is None:  # the race ended in the lead-in: the grid
@@ -460,16 +463,6 @@ def _warn(ctx: RunContext, message: str) -> None:
 def _mean(values: Any) -> float | None:
     values = list(values)
     return float(sum(values) / len(values)) if values else None
-
-
-def _lap_length_m(track: str) -> float:
-    """The track's lap, from its XML (NaN for a name TORCS does not have: no lead-in)."""
-    from torcs_lab.torcs.tracks import find_track
-
-    try:
-        return float(find_track(track).length_m)
-    except (KeyError, LookupError, ValueError):
-        return math.nan
 
 
 def _laps_after(info: dict[str, Any], laps_before: int) -> int:
