@@ -11,7 +11,14 @@ import pytest
 from torcs_lab.common.config import RunConfig
 from torcs_lab.training import checkpoints as ckpt
 from torcs_lab.training.context import LocalRunContext
-from torcs_lab.training.lead_in import LEAD_IN_KMH, RandomStart, lap_length_m, lead_in
+from torcs_lab.training.lead_in import (
+    LEAD_IN_KMH,
+    RandomStart,
+    agent_best_lap,
+    agent_laps,
+    lap_length_m,
+    lead_in,
+)
 from torcs_lab.training.parts import episode_seed, make_env, make_observation_builder
 from torcs_lab.training.trainer import DDPGTrainer
 
@@ -42,6 +49,15 @@ def test_which_episodes_start_along_the_lap_and_how_far() -> None:
     half = [RandomStart(_config(random_start=0.5)).plan(k, lap) for k in range(400)]
     assert 150 < sum(p is not None for p in half) < 250
     assert always.plan(0, float("nan")) is None  # a lap of unknown length: the grid
+
+
+def test_an_episode_counts_only_the_laps_the_agent_drove() -> None:
+    info = {"laps": 3, "lap_times": [40.0, 38.0, 36.5], "best_lap": 36.5}
+    assert (agent_laps(info, -1), agent_best_lap(info, -1)) == (3, 36.5)  # from the grid
+    # one crossing in the lead-in, then the agent: the lap it took over in is not its own
+    assert (agent_laps(info, 1), agent_best_lap(info, 1)) == (2, 36.5)
+    assert (agent_laps(info, 2), agent_best_lap(info, 2)) == (1, None)
+    assert agent_best_lap({"laps": 0, "lap_times": [], "best_lap": None}, -1) is None
 
 
 def test_random_start_is_a_checked_option_of_its_own() -> None:

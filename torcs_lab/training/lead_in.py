@@ -132,3 +132,23 @@ def lead_in(env: Any, obs: dict[str, np.ndarray], info: dict[str, Any],
         if done:
             return None
     return Handover(obs, info, steps)
+
+
+def agent_laps(info: dict[str, Any], laps_before: int) -> int:
+    """Line crossings since the agent took over (``laps_before`` -1: it drove from the
+    grid, every lap is its own)."""
+    laps = int(info.get("laps", 0) or 0)
+    return laps if laps_before < 0 else max(0, laps - laps_before)
+
+
+def agent_best_lap(info: dict[str, Any], laps_before: int) -> float | None:
+    """The best lap the agent drove whole: after a lead-in, the lap in which it took over
+    was partly the scripted driver's and does not count."""
+    times = list(info.get("lap_times") or [])
+    if laps_before < 0:
+        best = info.get("best_lap")
+        times = [best] if best is not None else []
+    else:
+        times = times[laps_before + 1 :]
+    own = [float(t) for t in times if t is not None and math.isfinite(float(t)) and t > 0]
+    return min(own) if own else None

@@ -34,7 +34,6 @@ One run = the run's resolved ``RunConfig`` + a ``DDPGAgent`` + a ``TorcsEnv``:
 from __future__ import annotations
 
 import copy
-import math
 import time
 from collections import deque
 from collections.abc import Callable
@@ -47,7 +46,13 @@ from torcs_lab.common.records import EpisodeRecord, RunContext
 from torcs_lab.common.summaries import SMOOTHING_EPISODES, evaluation_score
 from torcs_lab.training import checkpoints as ckpt
 from torcs_lab.training.cores import update_thread_wanted
-from torcs_lab.training.lead_in import RandomStart, lap_length_m, lead_in
+from torcs_lab.training.lead_in import (
+    RandomStart,
+    agent_best_lap,
+    agent_laps,
+    lap_length_m,
+    lead_in,
+)
 from torcs_lab.training.parts import (
     LR_SCALE_EVERY,
     ProgressBar,
@@ -379,8 +384,8 @@ class DDPGTrainer:
                     termination=reason,
                     # distRaced starts negative behind the start line: count from the reset
                     distance_m=float(info.get("distance_raced", start_dist)) - start_dist,
-                    laps=_laps_after(info, laps_before),
-                    best_lap_s=_best_lap_after(info, laps_before),
+                    laps=agent_laps(info, laps_before),
+                    best_lap_s=agent_best_lap(info, laps_before),
                     mean_speed_kmh=speed_sum / n if n else 0.0,
                     damage=float(info.get("damage", 0.0) or 0.0),
                     wall_s=stats.loop_end - t0,
@@ -464,25 +469,3 @@ def _mean(values: Any) -> float | None:
     values = list(values)
     return float(sum(values) / len(values)) if values else None
 
-
-def _laps_after(info: dict[str, Any], laps_before: int) -> int:
-    """Line crossings since the agent took over (``laps_before`` -1: from the grid)."""
-    laps = int(info.get("laps", 0) or 0)
-    return laps if laps_before < 0 else max(0, laps - laps_before)
-
-
-def _best_lap_after(info: dict[str, Any], laps_before: int) -> float | None:
-    """The best lap the agent drove whole: after a lead-in, the lap in which it took over
-    was partly the scripted driver's and does not count."""
-    if laps_before < 0:
-        return _opt_float(info.get("best_lap"))
-    own = [t for t in (_opt_float(v) for v in list(info.get("lap_times") or [])
-                       [laps_before + 1:]) if t is not None]
-    return min(own) if own else None
-
-
-def _opt_float(v: Any) -> float | None:
-    if v is None:
-        return None
-    f = float(v)
-    return f if math.isfinite(f) and f > 0 else None
