@@ -58,6 +58,22 @@ def test_scorecard_rows_of_chosen_variants_in_the_order_given(paper_db: str) -> 
     assert "variants with one: one-track, five-tracks" in res.output
 
 
+def test_scorecard_of_chosen_seeds(paper_db: str) -> None:
+    res = CliRunner().invoke(app, ["scorecard", "single-vs-multi-track", "--json",
+                                   "--seeds", "2,0", "--db", paper_db])
+    assert res.exit_code == 0, res.output
+    five = {r["variant"]: r for r in json.loads(res.output)}["five-tracks"]
+    assert five["seeds"] == 2 and [r["seed"] for r in five["runs"]] == [0, 2]
+    assert five["drivers"] == 1  # seed 2 (run6) drives
+    res = CliRunner().invoke(app, ["scorecard", "single-vs-multi-track", "--seeds", "7",
+                                   "--db", paper_db])
+    assert res.exit_code == 2
+    assert "has seed 7; seeds with one: 0, 1, 2" in res.output
+    res = CliRunner().invoke(app, ["scorecard", "single-vs-multi-track", "--seeds", "x",
+                                   "--db", paper_db])
+    assert res.exit_code == 2 and "--seeds 'x'" in res.output
+
+
 def test_scorecard_of_an_experiment_without_runs_says_so(paper_db: str) -> None:
     res = CliRunner().invoke(app, ["scorecard", "no-such-experiment", "--db", paper_db])
     assert res.exit_code == 2

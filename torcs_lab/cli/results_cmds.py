@@ -25,6 +25,7 @@ from torcs_lab.cli.options import (
     metres,
     open_db,
     open_reader,
+    parse_seeds,
     run_argument,
     run_id,
     warn,
@@ -434,6 +435,9 @@ def scorecard_cmd(
     steps: int = typer.Option(
         None, "--steps", min=1, metavar="N",
         help="Only runs of this step budget (default: every budget, a row each)."),
+    seeds: str = typer.Option(
+        None, "--seeds", metavar="SEEDS",
+        help="Only runs of these seeds, e.g. 3,4,5 (default: every seed)."),
     experiments: Path = experiments_option(),
     db: str = db_option(),
 ) -> None:
@@ -457,7 +461,8 @@ def scorecard_cmd(
     engine = open_db(db, write=False)
     try:
         rows = scorecard(engine, experiment_names, labels, pick=pick,  # type: ignore[arg-type]
-                         variants=variants or None, steps=steps)
+                         variants=variants or None, steps=steps,
+                         seeds=parse_seeds(seeds))
     except ValueError as e:
         raise fail(str(e)) from None
     if not rows:

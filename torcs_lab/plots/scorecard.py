@@ -105,12 +105,14 @@ def _picked_step(v: object, train: set[str], pick: str) -> object:
 def scorecard(engine: Engine, experiments: Sequence[str],
               labels: dict[tuple[str, str], str] | None = None,
               pick: Pick = "final", variants: Sequence[str] | None = None,
-              steps: int | None = None) -> list[VariantScore]:
+              steps: int | None = None,
+              seeds: Sequence[int] | None = None) -> list[VariantScore]:
     """The rows of ``experiments``' variants (in the order runs were created), from their
     finished runs; ``labels`` names variants (default: the variant's name); ``pick``: which
     agent of each seed (module docstring); ``variants``: only these rows, in this order (a
     name without a finished run raises ``ValueError``); ``steps``: only runs of this step
-    budget (an ablation run at one budget beside earlier rows at another)."""
+    budget (an ablation run at one budget beside earlier rows at another); ``seeds``: only
+    runs of these seeds (a row's seeds run on one machine, beside others run elsewhere)."""
     if pick not in PICKS:
         raise ValueError(f"pick = {pick!r}; allowed: {', '.join(PICKS)}")
     runs = [r for r in list_runs(engine, status="done") if r.experiment in experiments]
@@ -121,6 +123,13 @@ def scorecard(engine: Engine, experiments: Sequence[str],
             raise ValueError(f"no finished run of {', '.join(experiments)} has a budget of "
                              f"{steps:,} steps; budgets with one: "
                              f"{', '.join(f'{b:,}' for b in budgets_found) or 'none'}")
+    if seeds is not None:
+        seeds_found = sorted({r.seed for r in runs})
+        runs = [r for r in runs if r.seed in set(seeds)]
+        if not runs:
+            raise ValueError(f"no finished run of {', '.join(experiments)} has seed "
+                             f"{', '.join(map(str, seeds))}; seeds with one: "
+                             f"{', '.join(map(str, seeds_found)) or 'none'}")
     order: dict[str, int] = {}
     if variants is not None:
         known = list(dict.fromkeys(r.variant for r in runs))
