@@ -60,6 +60,32 @@ for v in unscaled-5step-invert-noisy-sensors unscaled-5step-invert-lr-decay \
     unscaled-5step-invert-mirrored; do
   torcs-lab run beyond --variant "$v" --seeds 0,1,2 --workers 2 --db "$DB"
 done
+# 2026-12-21, later (AMD EPYC Zen 3): the recipe + crash cost (runs 107-108, stopped at
+# ~120,000 steps: both stood still; run109 cancelled), + random starts (runs 110-114, now
+# the default of `torcs-lab run beyond`), and the recipe's seeds 3-5 on the same machine
+# (115-116; run117, seed 5, was stopped at 29,353 steps to fit the session)
+torcs-lab run beyond --variant unscaled-5step-invert-crash-cost --seeds 0,1,2 --workers 2 \
+  --db "$DB"
+torcs-lab run beyond --seeds 0,1,2,3,4 --workers 2 --db "$DB"
+torcs-lab run beyond --variant unscaled-5step-invert --seeds 3,4,5 --workers 2 --db "$DB"
+for p in final train-best; do
+  torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start \
+    -v unscaled-5step-invert --seeds 0,1,2 --pick "$p" --db "$DB"
+  torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start \
+    --pick "$p" --db "$DB"
+  torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert --seeds 3,4 \
+    --pick "$p" --db "$DB"
+done
+torcs-lab report --experiment beyond --steps 300000 -v unscaled-5step-invert \
+  -v unscaled-5step-invert-random-start --name beyond-random-start --db "$DB" \
+  --out-dir results/beyond
+UNNAMED=alpine-2,brondehach,corkscrew,e-track-1,e-track-2,e-track-4,e-track-6,eroad,g-track-3,ole-road-1,wheel-2
+for spec in run110:random-start-s0 run111:random-start-s1 run112:random-start-s2; do
+  torcs-lab export-agent "${spec%%:*}" --checkpoint latest --db "$DB" \
+    -o "results/beyond/${spec##*:}.agent.pt"
+  torcs-lab drive --agent "results/beyond/${spec##*:}.agent.pt" --track "$UNNAMED" --json \
+    --db "$DB" > "results/beyond/${spec##*:}-unnamed-road-tracks.jsonl"
+done
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
