@@ -61,12 +61,13 @@ for v in unscaled-5step-invert-noisy-sensors unscaled-5step-invert-lr-decay \
   torcs-lab run beyond --variant "$v" --seeds 0,1,2 --workers 2 --db "$DB"
 done
 # 2026-12-21, later (AMD EPYC Zen 3): the recipe + crash cost (runs 107-108, stopped at
-# ~120,000 steps: both stood still; run109 cancelled), + random starts (runs 110-114, now
-# the default of `torcs-lab run beyond`), and the recipe's seeds 3-5 on the same machine
-# (115-116; run117, seed 5, was stopped at 29,353 steps to fit the session)
+# ~120,000 steps: both stood still; run109 cancelled), + random starts (runs 110-114),
+# and the recipe's seeds 3-5 on the same machine (115-116; run117, seed 5, was stopped at
+# 29,353 steps to fit the session)
 torcs-lab run beyond --variant unscaled-5step-invert-crash-cost --seeds 0,1,2 --workers 2 \
   --db "$DB"
-torcs-lab run beyond --seeds 0,1,2,3,4 --workers 2 --db "$DB"
+torcs-lab run beyond --variant unscaled-5step-invert-random-start --seeds 0,1,2,3,4 \
+  --workers 2 --db "$DB"
 torcs-lab run beyond --variant unscaled-5step-invert --seeds 3,4,5 --workers 2 --db "$DB"
 for p in final train-best; do
   torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start \
