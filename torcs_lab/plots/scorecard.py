@@ -125,7 +125,8 @@ def scorecard(engine: Engine, experiments: Sequence[str],
                              f"{', '.join(f'{b:,}' for b in budgets_found) or 'none'}")
     if seeds is not None:
         seeds_found = sorted({r.seed for r in runs})
-        runs = [r for r in runs if r.seed in set(seeds)]
+        wanted = set(seeds)
+        runs = [r for r in runs if r.seed in wanted]
         if not runs:
             raise ValueError(f"no finished run of {', '.join(experiments)} has seed "
                              f"{', '.join(map(str, seeds))}; seeds with one: "
