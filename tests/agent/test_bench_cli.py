@@ -31,6 +31,11 @@ def test_bench_update_json_has_all_rates() -> None:
     assert all(p > 0 for p in parts)
     assert out["floor_ms"] == pytest.approx(sum(parts))
     assert out["overhead_vs_floor"] == pytest.approx(out["ms_per_update"] / out["floor_ms"])
+    # each repeat's own ratios (one repeat here: the same as the medians')
+    pair = out["paired"]
+    assert pair["overhead_vs_floor_each"] == [pytest.approx(out["overhead_vs_floor"])]
+    assert pair["overhead_vs_floor"] == pytest.approx(out["overhead_vs_floor"])
+    assert pair["ratio_vs_sb3"] == pytest.approx(out["ratio_vs_sb3"])
     assert out["floor"]["products"] == 45 and out["floor"]["mflop"] == pytest.approx(93.3312)
     assert out["settings"]["update_backend"] in ("native", "python")
 
@@ -41,6 +46,7 @@ def test_bench_update_text_and_bad_impl() -> None:
     assert res.exit_code == 0, res.output
     assert "machine:" in res.stdout and "ours/eager" in res.stdout
     assert "ours / floor" in res.stdout
+    assert "per repeat  ours / floor median" in res.stdout and "ours/SB3 median" not in res.stdout
     bad = runner.invoke(app, ["bench", "update", "--impl", "jax"])
     assert bad.exit_code == 2
     assert "'jax' is not one of 'fused', 'native', 'python', 'autograd'" in bad.output

@@ -15,7 +15,12 @@ build), plus one fused Adam step over both networks' parameters (``torch._fused_
 PyTorch's own kernel, one call) and one soft update of both target networks
 (``torch._foreach_lerp_``, one call), each timed alone. ``overhead_vs_floor`` is
 ``ms_per_update / floor_ms``. The floor's parts are timed in the same round-robin as the
-contenders, and each part's median counts.
+contenders, right after our block, and each part's median counts.
+
+``paired`` holds the same ratios taken within each repeat (our block and the floor measured
+back to back, SB3 a few seconds later) and their medians over the repeats: on a VM whose speed
+changes in phases of seconds to minutes, a ratio of two medians can pair one phase's update
+with another's floor; a ratio within each repeat mostly does not.
 
 ``run_learn_bench`` is the full Pendulum-v1 correctness check (issue #3).
 
@@ -179,9 +184,10 @@ def run_update_bench(batch: int = 32, threads: int | None = None, repeats: int =
     """Measure updates/s (ours, the autograd reference as "eager", SB3) and the update's
     floor (see the module docstring); returns the result.
 
-    The three and the floor's parts are timed round-robin (one block of ``n`` updates each
-    per repeat, then the floor) so that a change in machine load hits all of them alike;
-    each rate and each part is the median over repeats.
+    The three and the floor's parts are timed round-robin (per repeat: our block of ``n``
+    updates, the floor, then the others' blocks) so that a change in machine load hits all
+    of them alike; each rate and each part is the median over repeats, and ``paired`` has
+    each repeat's own ratios and their medians.
     """
     if threads is not None:
         torch.set_num_threads(threads)
@@ -212,17 +218,25 @@ def run_update_bench(batch: int = 32, threads: int | None = None, repeats: int =
     for r in range(repeats):
         say(f"repeat {r + 1}/{repeats}")
         loads.append(load_1m())
-        for name, fn in contenders.items():
+        for i, (name, fn) in enumerate(contenders.items()):
             t0 = time.perf_counter()
             fn()
             rates[name].append(n / (time.perf_counter() - t0))
-        for name, part in parts.items():
-            floor_ms[name].append(part() * 1e3)
+            if i == 0:  # the floor right after our block: the pair shares the machine's phase
+                for part_name, part in parts.items():
+                    floor_ms[part_name].append(part() * 1e3)
     med = {k: statistics.median(v) for k, v in rates.items()}
     ours, eager_rate = med["ours"], med["eager"]
     sb3_rate = med.get("sb3", float("nan"))
     f_med = {k: statistics.median(v) for k, v in floor_ms.items()}
     floor_total = sum(f_med.values())
+    per_floor = [(1e3 / rates["ours"][r]) / sum(floor_ms[k][r] for k in parts)
+                 for r in range(repeats)]
+    per_sb3 = [rates["ours"][r] / rates["sb3"][r] for r in range(repeats)] if "sb3" in med \
+        else []
+    paired = {"overhead_vs_floor": statistics.median(per_floor),
+              "ratio_vs_sb3": statistics.median(per_sb3) if per_sb3 else None,
+              "overhead_vs_floor_each": per_floor, "ratio_vs_sb3_each": per_sb3}
     return {
         "updates_per_s": ours, "eager_updates_per_s": eager_rate, "sb3_updates_per_s": sb3_rate,
         "ratio_vs_eager": ours / eager_rate,
@@ -230,7 +244,7 @@ def run_update_bench(batch: int = 32, threads: int | None = None, repeats: int =
         "ms_per_update": 1e3 / ours, "first_update_s": first_s,
         "floor_ms": floor_total, "gemm_floor_ms": f_med["gemm"],
         "adam_floor_ms": f_med["adam"], "target_floor_ms": f_med["target"],
-        "overhead_vs_floor": (1e3 / ours) / floor_total,
+        "overhead_vs_floor": (1e3 / ours) / floor_total, "paired": paired,
         "floor": {"products": len(floor.products), "mflop": floor.mflop,
                   "parameters": floor.n_params, "gemm_method": floor.method,
                   "reps_per_part": floor.reps, "samples_ms": floor_ms},

@@ -123,6 +123,13 @@ def bench_update(
     if res["ratio_vs_sb3"] is not None:
         typer.echo(f"SB3 DDPG    {res['sb3_updates_per_s']:8.1f} updates/s  "
                    f"ours/SB3 = {res['ratio_vs_sb3']:.2f}x")
+    pair = res["paired"]
+    each = pair["overhead_vs_floor_each"]
+    line = (f"per repeat  ours / floor median {pair['overhead_vs_floor']:.2f}x "
+            f"({min(each):.2f}-{max(each):.2f})")
+    if pair["ratio_vs_sb3"] is not None:
+        line += f", ours/SB3 median {pair['ratio_vs_sb3']:.2f}x"
+    typer.echo(line + " (each repeat's own ratio: its blocks seconds apart)")
 
 
 @bench_app.command("learn")
