@@ -43,31 +43,6 @@ def test_scorecard_rows_of_figure_3(paper_db: str) -> None:
     assert "| 5 tracks | 3 | 1 of 3 | 0/5, 0/5, 4/5 |" in md.output
 
 
-def test_scorecard_compares_first_laps_with_the_robots_first_laps(paper_db: str) -> None:
-    """One-lap evaluations start from the grid; the robots' best lap is a flying one."""
-    from torcs_lab import db
-
-    res = CliRunner().invoke(app, ["scorecard", "single-vs-multi-track", "--json",
-                                   "--db", paper_db])
-    assert res.exit_code == 0, res.output
-    five = {r["variant"]: r for r in json.loads(res.output)}["five-tracks"]
-    seed2 = next(r for r in five["runs"] if r["seed"] == 2)
-    engine = db.open_engine(paper_db)
-    rows = db.baselines(engine, track="g-track-2", car="car1-trb1")
-    first = min(b.lap_times_s[0] for b in rows)
-    assert first > min(b.best_lap_s for b in rows)  # the robots' own first lap is slower
-    assert db.best_baseline_lap(engine, "g-track-2", "car1-trb1", first=True)[1] == first
-    assert any(abs(r - 109.752 / first) < 1e-3 for r in seed2["first_lap_ratios"])
-    assert len(seed2["first_lap_ratios"]) == len(seed2["lap_ratios"]) == 8
-    assert all(f < b for f, b in zip(seed2["first_lap_ratios"], seed2["lap_ratios"],
-                                     strict=True))
-    assert five["first_lap_ratio"] < five["lap_ratio"]
-    md = CliRunner().invoke(app, ["scorecard", "single-vs-multi-track", "--db", paper_db])
-    assert "| median lap time / best built-in | median first lap / built-in first lap |" \
-        in md.output
-    assert f"| {five['first_lap_ratio']:.2f}x (8 laps) |" in md.output
-
-
 def test_scorecard_rows_of_chosen_variants_in_the_order_given(paper_db: str) -> None:
     res = CliRunner().invoke(app, ["scorecard", "single-vs-multi-track", "--json",
                                    "-v", "five-tracks", "-v", "one-track", "--db", paper_db])

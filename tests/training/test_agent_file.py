@@ -3,7 +3,6 @@ the real TORCS without a database."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -75,23 +74,6 @@ def test_yardstick_races_once_then_reads_the_cache(torcs_install: None, tmp_path
     monkeypatch.setattr("torcs_lab.training.baseline.run_baseline",
                         lambda *a, **k: pytest.fail("raced again instead of the cache"))
     assert yardstick.best_builtin_lap("g-track-1", "car1-trb1", robots=("berniw",)) == best
-    # the first lap, from the grid, in the same race: slower than the flying best lap
-    first = yardstick.best_builtin_lap("g-track-1", "car1-trb1", robots=("berniw",), first=True)
-    assert first is not None and first[0] == "berniw" and first[1] > best[1]
-
-
-def test_a_yardstick_cached_without_its_first_lap_races_again(
-        torcs_install: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """A cache written before first laps were kept: the robot is raced once more."""
-    from torcs_lab.training import yardstick
-
-    monkeypatch.setenv("TORCS_LAB_CACHE", str(tmp_path))
-    (tmp_path / "yardsticks.json").write_text('{"g-track-1|car1-trb1|berniw|2": 40.0}')
-    first = yardstick.best_builtin_lap("g-track-1", "car1-trb1", robots=("berniw",), first=True)
-    assert first is not None and 30 < first[1] < 70
-    cached = json.loads((tmp_path / "yardsticks.json").read_text())
-    assert cached["g-track-1|car1-trb1|berniw|2|first"] == first[1]
-    assert cached["g-track-1|car1-trb1|berniw|2"] < first[1]  # the race's own best lap
 
 
 def test_one_pedal_agent_trains_exports_and_drives(torcs_robot: None, tmp_path: Path) -> None:
@@ -127,30 +109,3 @@ def test_one_pedal_agent_trains_exports_and_drives(torcs_robot: None, tmp_path: 
     # and the steer the car got, within the speed's share of the lock
     limit = frame["speed_kmh"].map(lambda v: steer_scale(v, 20.0))
     assert (frame["steer"].abs() <= limit + 2e-3).all()  # (stored to 1e-4, speeds to 1e-2)
-
-
-def test_a_committed_agent_s_first_and_flying_laps_against_the_robots(
-        torcs_robot: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """`drive --laps 2 --json`: builtin_ratio compares best (flying) laps, first_lap_ratio
-    the laps from the grid, each against the robots' own."""
-    from typer.testing import CliRunner
-
-    from torcs_lab.cli import app
-    from torcs_lab.training import yardstick
-
-    # a yardstick cache of its own (the robot's build stays in $TORCS_LAB_CACHE)
-    monkeypatch.setattr(yardstick, "_cache_file", lambda: tmp_path / "yardsticks.json")
-    agent = Path(__file__).parents[2] / "results" / "beyond" / "random-start-s2.agent.pt"
-    res = CliRunner().invoke(app, ["drive", "--agent", str(agent), "--track", "g-track-1",
-                                   "--laps", "2", "--json"])
-    assert res.exit_code == 0, res.output
-    rep = json.loads(res.stdout)
-    assert rep["laps"] >= 1, rep  # every seed of its variant laps g-track-1
-    laps = rep["lap_times_s"]
-    assert rep["builtin_ratio"] == pytest.approx(min(laps) / rep["builtin_best_lap_s"])
-    assert rep["first_lap_ratio"] == pytest.approx(laps[0] / rep["builtin_first_lap_s"])
-    assert rep["builtin_first_lap_s"] > rep["builtin_best_lap_s"]  # the robots' standing start
-    if len(laps) == 2:
-        assert laps[1] < laps[0]  # the agent's flying lap is faster too
-    text = CliRunner().invoke(app, ["drive", "--agent", str(agent), "--track", "g-track-1"])
-    assert text.exit_code == 0 and "first lap vs built-in first lap" in text.output

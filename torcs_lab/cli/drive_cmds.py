@@ -44,11 +44,8 @@ def drive_cmd(
     turns around, stalls or runs past the race engine's lap-time limit. Prints the laps
     completed without leaving the road, their times, the distance before first leaving the
     road and the ratio of the best lap to the best built-in robot's lap in the same car.
-    The robots' best lap is a flying lap; the first lap starts from the grid, so with one lap
-    the like-for-like figure is first_lap_ratio (the first lap over the robots' fastest first
-    lap), and with `--laps 2` or more builtin_ratio compares flying laps. `--json` keys:
-    track, laps, lap_times_s, distance_m, builtin_ratio (null when unknown),
-    builtin_best_lap_s, builtin_driver, first_lap_ratio, builtin_first_lap_s, end, agent.
+    `--json` keys: track, laps, lap_times_s, distance_m, builtin_ratio (null when unknown),
+    builtin_best_lap_s, builtin_driver, end, agent.
     """
     from torcs_lab.training.agent_file import AgentFileError, drive_agent, load_driver
     from torcs_lab.training.yardstick import best_builtin_lap
@@ -68,16 +65,13 @@ def drive_cmd(
         raise fail(str(e)) from e
     for name in tracks:
         yard = best_builtin_lap(name, driver.meta.car) if builtin else None
-        yard_first = best_builtin_lap(name, driver.meta.car, first=True) if builtin else None
-        rep = drive_agent(driver, name, laps, builtin=yard, builtin_first=yard_first)
+        rep = drive_agent(driver, name, laps, builtin=yard)
         if as_json:
             print(json.dumps(asdict(rep)))
             continue
         times = ", ".join(f"{t:.2f}" for t in rep.lap_times_s) or "-"
         ratio = "-" if rep.builtin_ratio is None else \
             f"{rep.builtin_ratio:.2f}x {rep.builtin_driver} ({rep.builtin_best_lap_s:.2f} s)"
-        if rep.first_lap_ratio is not None:
-            ratio += f", first lap vs built-in first lap {rep.first_lap_ratio:.2f}x"
         console.print(f"{name}: {rep.laps}/{laps} lap(s) without leaving the road, lap times "
                       f"{times} s, {metres(rep.distance_m)} m before leaving the road, "
                       f"best lap vs built-in {ratio}; ended: {rep.end}", highlight=False)

@@ -174,17 +174,11 @@ def baselines(
 
 
 def best_baseline_lap(
-    db: SessionOrEngine, track: str, car: str | None = None, *, first: bool = False
+    db: SessionOrEngine, track: str, car: str | None = None
 ) -> tuple[str, float] | None:
-    """(driver, lap seconds) of the fastest built-in robot lap on ``track`` (and ``car``).
-
-    ``first``: the fastest *first* lap instead, the one started from the grid: the yardstick
-    for an agent's one-lap evaluation, which starts there too (a robot's best lap is a flying
-    lap, 3-10 % faster than its first on the paper's tracks).
-    """
+    """(driver, lap seconds) of the fastest built-in robot lap on ``track`` (and ``car``)."""
     best: tuple[str, float] | None = None
     for b in baselines(db, track=track, car=car):
-        lap = (b.lap_times_s[0] if b.lap_times_s else None) if first else b.best_lap_s
-        if lap is not None and (best is None or lap < best[1]):
-            best = (b.driver, float(lap))
+        if b.best_lap_s is not None and (best is None or b.best_lap_s < best[1]):
+            best = (b.driver, b.best_lap_s)
     return best

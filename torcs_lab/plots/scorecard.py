@@ -9,10 +9,6 @@ evaluations (the deterministic policy, one lap per track, ``eval_every``):
 - ``lap_ratio``: the median, over every lap of the final agents of the variant, of the lap
   time over the best built-in robot's lap on that track in the same car (the ``baselines``
   of the same database; a lap on a track without a baseline does not count);
-- ``first_lap_ratio``: the same median, like for like: each evaluation's first lap (it
-  starts from the grid) over the built-in robots' fastest *first* lap on that track. A
-  robot's best lap is a flying lap, 3-10 % faster than its first on the paper's tracks, so
-  ``lap_ratio`` of one-lap evaluations counts the standing start against the agent;
 - ``steps_to_heldout_lap``: per seed, the training step of the first evaluation in which
   a held-out track was lapped (``None``: never), and its median over the seeds that did.
 
@@ -60,7 +56,6 @@ class SeedScore:
     lap_ratios: list[float]
     first_heldout_lap_step: int | None
     picked_step: int | None = None  # the evaluation mark whose agent is scored
-    first_lap_ratios: list[float] = field(default_factory=list)
 
     @property
     def drives(self) -> bool:
@@ -84,11 +79,6 @@ class VariantScore:
     @property
     def lap_ratio(self) -> float | None:
         ratios = [r for s in self.seeds for r in s.lap_ratios]
-        return statistics.median(ratios) if ratios else None
-
-    @property
-    def first_lap_ratio(self) -> float | None:
-        ratios = [r for s in self.seeds for r in s.first_lap_ratios]
         return statistics.median(ratios) if ratios else None
 
     @property
@@ -152,14 +142,7 @@ def scorecard(engine: Engine, experiments: Sequence[str],
         runs = [r for r in runs if r.variant in order]
     ev = evaluations_frame(engine, [r.id for r in runs])
     ev = ev[ev["step"].notna()]
-    best: dict[tuple[str, str, bool], float | None] = {}
-
-    def yardstick(track: str, car: str, first: bool) -> float | None:
-        if (track, car, first) not in best:
-            found = best_baseline_lap(engine, track, car, first=first)
-            best[(track, car, first)] = found[1] if found else None
-        return best[(track, car, first)]
-
+    best: dict[tuple[str, str], float | None] = {}
     rows: dict[tuple[str, str, int], VariantScore] = {}
     # a variant run at several step budgets gets a row per budget, its label saying which
     budgets: dict[tuple[str, str], set[int]] = {}
@@ -177,14 +160,16 @@ def scorecard(engine: Engine, experiments: Sequence[str],
         v = ev[ev.run_id == r.id]
         step = _picked_step(v, train, pick)
         last = v[v["step"] == step] if len(v) else v
-        ratios, first_ratios = [], []
+        ratios = []
         for track, times in zip(last["track"], last["lap_times_s"], strict=True):
             if not times:
                 continue
-            if ref := yardstick(track, cfg.car, False):
+            if (track, cfg.car) not in best:
+                found = best_baseline_lap(engine, track, cfg.car)
+                best[(track, cfg.car)] = found[1] if found else None
+            ref = best[(track, cfg.car)]
+            if ref:
                 ratios.append(float(min(times)) / ref)
-            if ref := yardstick(track, cfg.car, True):
-                first_ratios.append(float(times[0]) / ref)
         lapped_held = v[v.track.isin(held) & (v["laps"] >= 1)]
         row.seeds.append(SeedScore(
             run=r.name, seed=r.seed, steps=r.steps_done,
@@ -193,17 +178,15 @@ def scorecard(engine: Engine, experiments: Sequence[str],
             heldout_laps=int(((last.track.isin(held)) & (last["laps"] >= 1)).sum()),
             heldout_tracks=len(held), lap_ratios=ratios,
             first_heldout_lap_step=int(lapped_held["step"].min()) if len(lapped_held)
-            else None, picked_step=None if step is None else int(step),
-            first_lap_ratios=first_ratios))
+            else None, picked_step=None if step is None else int(step)))
     for row in rows.values():  # "per seed" columns list the seeds in order, whatever the
         row.seeds.sort(key=lambda x: x.seed)  # order their runs were made in
     return list(rows.values())
 
 
-def _ratio_cell(ratio: float | None, laps: int) -> str:
-    if ratio is None:
-        return "-"
-    return f"{ratio:.2f}x ({laps} lap{'s' if laps != 1 else ''})"
+def _ratio_cell(row: VariantScore) -> str:
+    laps = sum(len(x.lap_ratios) for x in row.seeds)
+    return f"{row.lap_ratio:.2f}x ({laps} lap{'s' if laps != 1 else ''})"
 
 
 def _per_seed(values: Sequence[object]) -> str:
@@ -216,14 +199,13 @@ def scorecard_markdown(rows: Sequence[VariantScore], pick: Pick = "final") -> st
     picked = pick == "train-best"
     lines = ["| variant | seeds | seeds that drive (>= 60 % of training tracks lapped) "
              "| training tracks lapped, per seed | held-out tracks lapped, per seed "
-             "| median lap time / best built-in | median first lap / built-in first lap "
-             "| steps to the first held-out lap, per seed "
+             "| median lap time / best built-in | steps to the first held-out lap, per seed "
              "(median) |" + (" agent at step, per seed |" if picked else ""),
-             "|---|---|---|---|---|---|---|---|" + ("---|" if picked else "")]
+             "|---|---|---|---|---|---|---|" + ("---|" if picked else "")]
     for row in rows:
         s = row.seeds
-        ratio = _ratio_cell(row.lap_ratio, sum(len(x.lap_ratios) for x in s))
-        first = _ratio_cell(row.first_lap_ratio, sum(len(x.first_lap_ratios) for x in s))
+        ratio = "-" if row.lap_ratio is None else \
+            _ratio_cell(row)
         firsts = [("never" if x.first_heldout_lap_step is None
                    else f"{x.first_heldout_lap_step:,}") for x in s]
         med = row.steps_to_heldout_lap
@@ -231,7 +213,7 @@ def scorecard_markdown(rows: Sequence[VariantScore], pick: Pick = "final") -> st
             f"| {row.label} | {len(s)} | {row.drivers} of {len(s)} "
             f"| {_per_seed(f'{x.train_laps}/{x.train_tracks}' for x in s)} "
             f"| {_per_seed(f'{x.heldout_laps}/{x.heldout_tracks}' for x in s)} "
-            f"| {ratio} | {first} | {_per_seed(firsts)}"
+            f"| {ratio} | {_per_seed(firsts)}"
             f"{'' if med is None else f' ({med:,.0f})'} |"
             + (f" {_per_seed(f'{x.picked_step:,}' for x in s if x.picked_step is not None)} |"
                if picked else ""))
@@ -242,12 +224,11 @@ def scorecard_json(rows: Sequence[VariantScore]) -> list[dict[str, object]]:
     """The rows as plain data (``--json``)."""
     return [{"experiment": r.experiment, "variant": r.variant, "label": r.label,
              "seeds": len(r.seeds), "drivers": r.drivers, "lap_ratio": r.lap_ratio,
-             "first_lap_ratio": r.first_lap_ratio,
              "steps_to_heldout_lap": r.steps_to_heldout_lap,
              "runs": [{"run": s.run, "seed": s.seed, "steps": s.steps, "drives": s.drives,
                        "train_laps": s.train_laps, "train_tracks": s.train_tracks,
                        "heldout_laps": s.heldout_laps, "heldout_tracks": s.heldout_tracks,
-                       "lap_ratios": s.lap_ratios, "first_lap_ratios": s.first_lap_ratios,
+                       "lap_ratios": s.lap_ratios,
                        "first_heldout_lap_step": s.first_heldout_lap_step,
                        "picked_step": s.picked_step}
                       for s in r.seeds]}

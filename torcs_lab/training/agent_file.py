@@ -160,17 +160,12 @@ class DriveReport:
     builtin_driver: str | None
     builtin_ratio: float | None  # best lap / best built-in lap (same car)
     agent: str
-    # like for like: the first lap, from the grid, over the built-in robots' fastest first
-    builtin_first_lap_s: float | None = None
-    first_lap_ratio: float | None = None
 
 
 def drive_agent(driver: Driver, track: str, laps: int = 1, *,
-                builtin: tuple[str, float] | None = None,
-                builtin_first: tuple[str, float] | None = None) -> DriveReport:
+                builtin: tuple[str, float] | None = None) -> DriveReport:
     """Drive ``driver`` on ``track`` for ``laps`` laps (or until it leaves the road, turns
-    around or stalls). ``builtin``: (driver, best lap s) of the yardstick robot;
-    ``builtin_first``: (driver, first lap s) of the robot with the fastest first lap."""
+    around or stalls). ``builtin``: (driver, best lap s) of the yardstick robot."""
     from torcs_lab.training.evaluate import drive
 
     meta = driver.meta
@@ -182,13 +177,8 @@ def drive_agent(driver: Driver, track: str, laps: int = 1, *,
     rec = r.record
     best = rec.best_lap_s
     ratio = best / builtin[1] if best is not None and builtin and builtin[1] > 0 else None
-    first = rec.lap_times_s[0] if rec.lap_times_s else None
-    first_ratio = first / builtin_first[1] if first is not None and builtin_first \
-        and builtin_first[1] > 0 else None
     return DriveReport(track=track, laps=rec.laps, lap_times_s=list(rec.lap_times_s),
                        distance_m=rec.distance_before_offroad_m, end=r.end,
                        builtin_best_lap_s=builtin[1] if builtin else None,
                        builtin_driver=builtin[0] if builtin else None,
-                       builtin_ratio=ratio, agent=meta.source,
-                       builtin_first_lap_s=builtin_first[1] if builtin_first else None,
-                       first_lap_ratio=first_ratio)
+                       builtin_ratio=ratio, agent=meta.source)

@@ -1,12 +1,9 @@
 """The best built-in robot's lap on a track, in a given car: the yardstick for lap times.
 
 Without a results database (``torcs-lab drive``) the built-in robots are raced on demand
-(2 laps each; a race takes a second or two in console mode) and their best and first laps
-kept in ``$TORCS_LAB_CACHE/yardsticks.json`` keyed by track, car, robot and laps (the first
-lap's key ends in ``|first``), so the next drive on that track asks nothing of TORCS.
-
-A robot's best lap is a flying lap; its first lap starts from the grid, like an agent's
-first lap, and is 3-10 % slower on the paper's tracks. ``first=True`` asks for that one.
+(2 laps each; a race takes a second or two in console mode) and their best laps kept in
+``$TORCS_LAB_CACHE/yardsticks.json`` keyed by track, car, robot and laps, so the next
+drive on that track asks nothing of TORCS.
 """
 
 from __future__ import annotations
@@ -41,11 +38,9 @@ def _write(data: dict[str, float | None]) -> None:
 
 
 def best_builtin_lap(track: str, car: str, robots: tuple[str, ...] = YARDSTICK_ROBOTS,
-                     laps: int = YARDSTICK_LAPS, *,
-                     first: bool = False) -> tuple[str, float] | None:
-    """(robot, lap s) of the fastest of ``robots``' best laps on ``track`` in ``car`` (with
-    ``first``: of their first laps, from the grid); None when none of them completes a lap
-    there."""
+                     laps: int = YARDSTICK_LAPS) -> tuple[str, float] | None:
+    """(robot, best lap s) of the fastest of ``robots`` on ``track`` in ``car``; None when
+    none of them completes a lap there."""
     from torcs_lab.training.baseline import BaselineError, run_baseline
 
     cache = _read()
@@ -53,15 +48,13 @@ def best_builtin_lap(track: str, car: str, robots: tuple[str, ...] = YARDSTICK_R
     changed = False
     for robot in robots:
         key = f"{track}|{car}|{robot}|{laps}"
-        if key not in cache or f"{key}|first" not in cache:
+        if key not in cache:
             try:
-                result = run_baseline(robot, track, laps=laps, car=car)
-                cache[key] = result.best_lap_s
-                cache[f"{key}|first"] = result.lap_times_s[0] if result.lap_times_s else None
+                cache[key] = run_baseline(robot, track, laps=laps, car=car).best_lap_s
             except BaselineError:
-                cache[key] = cache[f"{key}|first"] = None
+                cache[key] = None
             changed = True
-        lap = cache[f"{key}|first" if first else key]
+        lap = cache[key]
         if lap is not None and (best is None or lap < best[1]):
             best = (robot, float(lap))
     if changed:
