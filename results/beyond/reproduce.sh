@@ -87,6 +87,24 @@ for spec in run110:random-start-s0 run111:random-start-s1 run112:random-start-s2
   torcs-lab drive --agent "results/beyond/${spec##*:}.agent.pt" --track "$UNNAMED" --json \
     --db "$DB" > "results/beyond/${spec##*:}-unnamed-road-tracks.jsonl"
 done
+# 2026-12-21, later still (Zen 3): random starts + half the centre penalty (runs 118-120,
+# three at a time), and every final agent driven two laps a track, for flying laps
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-half-centre --seeds 0,1,2 \
+  --workers 3 --db "$DB"
+NINE=g-track-1,forza,aalborg,alpine-1,wheel-1,g-track-2,e-track-3,ruudskogen,street-1
+mkdir -p results/beyond/flying-laps
+for a in final-recipe-s0 final-recipe-s1 final-recipe-s2 random-start-s0 random-start-s1 \
+         random-start-s2; do
+  torcs-lab drive --agent "results/beyond/$a.agent.pt" --track "$NINE" --laps 2 --json \
+    --db "$DB" > "results/beyond/flying-laps/$a.jsonl"
+done
+TMP=$(mktemp -d)
+for spec in run113:random-start-s3 run114:random-start-s4 run115:final-recipe-s3 \
+            run116:final-recipe-s4; do  # their final agents, exported for the drive only
+  torcs-lab export-agent "${spec%%:*}" --checkpoint latest --db "$DB" -o "$TMP/a.agent.pt"
+  torcs-lab drive --agent "$TMP/a.agent.pt" --track "$NINE" --laps 2 --json --db "$DB" \
+    > "results/beyond/flying-laps/${spec##*:}-${spec%%:*}.jsonl"
+done
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
