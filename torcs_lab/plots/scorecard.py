@@ -8,7 +8,11 @@ evaluations (the deterministic policy, one lap per track, ``eval_every``):
 - ``train_laps`` / ``heldout_laps``: tracks the final agent lapped, per seed;
 - ``lap_ratio``: the median, over every lap of the final agents of the variant, of the lap
   time over the best built-in robot's lap on that track in the same car (the ``baselines``
-  of the same database; a lap on a track without a baseline does not count);
+  of the same database; a lap on a track without a baseline does not count). A one-lap
+  evaluation starts from the grid and the robots' best lap is their flying second lap, so
+  the ratio counts the standing start against the agent (0.02-0.08x of the median on the
+  beyond recipe's agents, results/README.md); ``torcs-lab drive --laps 2`` compares
+  flying laps;
 - ``steps_to_heldout_lap``: per seed, the training step of the first evaluation in which
   a held-out track was lapped (``None``: never), and its median over the seeds that did.
 
