@@ -32,6 +32,7 @@ def _same_reads(direct: DirectReader, orm: EngineReads) -> int:
             assert direct.returns_downsampled(info.id, buckets) == pytest.approx(
                 orm.returns_downsampled(info.id, buckets))
         assert direct.best_laps(info.id) == orm.best_laps(info.id)
+        assert direct.lead_in_steps(info.id) == orm.lead_in_steps(info.id)
         assert direct.evaluations_of(info.id) == orm.evaluations_of(info.id)
         for track in [*info.config_data["tracks"], *info.config_data["eval_tracks"]]:
             for car in (info.config_data["car"], None):

@@ -140,3 +140,26 @@ def test_downgrade_below_the_statistics_keeps_every_episode(snapshot) -> None:  
     assert count() == 470
     upgrade(snapshot)
     assert count() == 470 and sum(r.n_episodes for r in db.list_runs(snapshot)) == 470
+
+
+def test_lead_in_steps_are_kept_per_episode_and_summed(tmp_path: Path) -> None:
+    """random_start's lead-ins: each episode's count stored, the run's summed; episodes
+    recorded before migration 0007 (NULL) are counted as unknown, not as 0 steps."""
+    from dataclasses import replace
+
+    from sqlalchemy import update
+
+    from torcs_lab.common.records import LeadInSteps
+    from torcs_lab.db.models import Episode
+
+    engine = db.open_engine(f"sqlite:///{tmp_path / 't.db'}")
+    rid = _new_run(engine)
+    for i, lead in enumerate([0, 120, 0, 4_000, 35]):
+        db.record_episode(engine, rid, replace(_episode(i, 1.0, i * 100), lead_in_steps=lead))
+    assert db.episodes_frame(engine, [rid], columns=["lead_in_steps"])["lead_in_steps"] \
+        .tolist() == [0, 120, 0, 4_000, 35]
+    assert db.lead_in_steps(engine, rid) == LeadInSteps(steps=4_155, episodes=3, unknown=0)
+    with engine.begin() as c:  # as an older torcs-lab left them
+        c.execute(update(Episode).where(Episode.index < 2).values(lead_in_steps=None))
+    assert db.lead_in_steps(engine, rid) == LeadInSteps(steps=4_035, episodes=2, unknown=2)
+    assert db.lead_in_steps(engine, rid + 1) == LeadInSteps(0, 0, 0)  # no episodes

@@ -110,6 +110,8 @@ def test_training_episodes_start_where_the_lead_in_hands_over(torcs_robot: None,
     eps = ctx.episodes
     assert sum(e.length for e in eps) == cfg.steps
     assert trainer.last_stats.lead_in_steps > 0
+    assert sum(e.lead_in_steps for e in eps) == trainer.last_stats.lead_in_steps
+    assert all(e.lead_in_steps > 0 for e in eps)  # p = 1: every episode had one
     agent = DDPGAgent.load(ckpt.agent_path(tmp_path, ckpt.LATEST))
     obs = agent.buffer._np["obs"][:agent.buffer.size]
     speed = obs[:, make_observation_builder(cfg).names.index("speedX")]

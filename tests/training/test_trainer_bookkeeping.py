@@ -274,6 +274,8 @@ def test_a_random_start_episode_keeps_only_the_agents_steps(tmp_path: Path) -> N
     trainer.train(cfg, ctx)
     assert sum(e.length for e in ctx.episodes) == 300
     assert trainer.last_stats.lead_in_steps > 0
+    # each episode's record says how many steps its lead-in drove (the database keeps it)
+    assert sum(e.lead_in_steps for e in ctx.episodes) == trainer.last_stats.lead_in_steps
     import torch
 
     replay = torch.load(tmp_path / "latest.pt", weights_only=False)["replay"]

@@ -130,6 +130,16 @@ def show_cmd(
         f"{fmt(s.final_return)}  best {fmt(s.best_return)}  smoothed (last "
         f"{s.last_n}) {fmt(s.smoothed_return)}  wall {s.wall_s:,.0f} s"
     )
+    if i.config_data.get("random_start"):  # simulator steps outside the budget: say them
+        lead = reads.lead_in_steps(i.id)
+        head = f"lead-ins (random_start {i.config_data['random_start']}): "
+        unknown = f"{lead.unknown:,} episodes recorded before torcs-lab kept the count"
+        if lead.unknown and not lead.steps:
+            console.print(f"{head}not counted ({unknown})")
+        else:
+            console.print(f"{head}{lead.steps:,} simulator steps in {lead.episodes:,} "
+                          "episodes, outside the step budget"
+                          + (f"; {unknown}" if lead.unknown else ""))
     for track, lap in s.best_laps.items():
         ratio = s.baseline_ratio.get(track)
         extra = f" ({ratio[1]:.2f}x {ratio[0]})" if ratio else ""

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 if TYPE_CHECKING:  # pragma: no cover - the records need no pydantic at run time
     from torcs_lab.common.config import RunConfig
@@ -38,6 +38,17 @@ class EpisodeRecord:
     damage: float
     wall_s: float
     reward_weights: dict[str, float] = field(default_factory=dict)
+    # simulator steps of the scripted lead-in before the agent took over (random_start):
+    # not in ``length`` or the run's step budget
+    lead_in_steps: int = 0
+
+
+class LeadInSteps(NamedTuple):
+    """A run's scripted lead-ins (``random_start``), summed over its episodes."""
+
+    steps: int  # simulator steps driven by the lead-in, outside the run's step budget
+    episodes: int  # episodes that started with one
+    unknown: int  # episodes recorded before the count was kept (migration 0007)
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-from torcs_lab.common.records import EvaluationRecord
+from torcs_lab.common.records import EvaluationRecord, LeadInSteps
 from torcs_lab.common.summaries import SMOOTHING_EPISODES
 from torcs_lab.db.location import connect_sqlite_readonly, heads_from_files, resolve_db_url
 from torcs_lab.db.runinfo import RunInfo, RunNotFoundError, parse_run_ref, run_name
@@ -162,6 +162,14 @@ class DirectReader:
             "SELECT track, min(best_lap_s) FROM episodes WHERE run_id = ? AND best_lap_s "
             "IS NOT NULL GROUP BY track ORDER BY track", run_id)}
 
+    def lead_in_steps(self, run_id: int) -> LeadInSteps:
+        """As ``torcs_lab.db.lead_in_steps``."""
+        total, episodes, unknown = self._rows(
+            "SELECT coalesce(sum(lead_in_steps), 0), coalesce(sum(lead_in_steps > 0), 0), "
+            "coalesce(sum(lead_in_steps IS NULL), 0) FROM episodes WHERE run_id = ?",
+            run_id)[0]
+        return LeadInSteps(int(total), int(episodes), int(unknown))
+
     def best_baseline_lap(self, track: str, car: str | None = None) -> tuple[str, float] | None:
         """As ``torcs_lab.db.best_baseline_lap`` (ties: the newest row, as there)."""
         sql = "SELECT driver, best_lap_s FROM baselines WHERE best_lap_s IS NOT NULL"
@@ -217,6 +225,11 @@ class EngineReads:
         from torcs_lab.db.episodes import best_laps
 
         return best_laps(self.db, run_id)
+
+    def lead_in_steps(self, run_id: int) -> LeadInSteps:
+        from torcs_lab.db.episodes import lead_in_steps
+
+        return lead_in_steps(self.db, run_id)
 
     def best_baseline_lap(self, track: str, car: str | None = None) -> tuple[str, float] | None:
         from torcs_lab.db.results import best_baseline_lap

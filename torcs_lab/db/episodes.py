@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 from sqlalchemy import case, delete, func, select, update
 from sqlalchemy.orm import Session
 
-from torcs_lab.common.records import EpisodeRecord
+from torcs_lab.common.records import EpisodeRecord, LeadInSteps
 from torcs_lab.common.summaries import SMOOTHING_EPISODES
 from torcs_lab.db.api import SessionOrEngine, session_for
 from torcs_lab.db.models import Episode, Run
@@ -27,9 +27,21 @@ if TYPE_CHECKING:  # pragma: no cover
 EPISODE_COLUMNS: tuple[str, ...] = (
     "run_id", "index", "global_step", "track", "episode_return", "length", "termination",
     "distance_m", "laps", "best_lap_s", "mean_speed_kmh", "damage", "wall_s",
-    "reward_weights", "created",
+    "reward_weights", "created", "lead_in_steps",
 )
 """The columns of ``episodes_frame`` (``index`` is the episode's 0-based number)."""
+
+
+def lead_in_steps(db: SessionOrEngine, run_id: int) -> LeadInSteps:
+    """The simulator steps of run ``run_id``'s scripted lead-ins (``random_start``), the
+    episodes that had one, and the episodes recorded before the count was kept."""
+    with session_for(db) as s:
+        total, episodes, unknown = s.execute(select(
+            func.coalesce(func.sum(Episode.lead_in_steps), 0),
+            func.coalesce(func.sum(case((Episode.lead_in_steps > 0, 1), else_=0)), 0),
+            func.coalesce(func.sum(case((Episode.lead_in_steps.is_(None), 1), else_=0)), 0),
+        ).where(Episode.run_id == run_id)).one()
+    return LeadInSteps(int(total), int(episodes), int(unknown))
 
 
 def episode_count(db: SessionOrEngine, run_id: int) -> int:
@@ -102,6 +114,7 @@ def record_episode(db: SessionOrEngine, run_id: int, ep: EpisodeRecord) -> None:
             damage=float(ep.damage),
             wall_s=float(ep.wall_s),
             reward_weights={k: float(v) for k, v in ep.reward_weights.items()},
+            lead_in_steps=int(ep.lead_in_steps),
         ))
         s.flush()
         if replaced.rowcount:  # type: ignore[attr-defined]

@@ -126,6 +126,9 @@ class Episode(Base):
     wall_s: Mapped[float] = mapped_column(Float)
     reward_weights: Mapped[dict[str, Any]] = mapped_column(JSON)
     created: Mapped[datetime] = mapped_column(DateTime, default=utcnow)
+    # the scripted lead-in's simulator steps before the agent drove (random_start); NULL:
+    # recorded before migration 0007
+    lead_in_steps: Mapped[int | None] = mapped_column(Integer, nullable=True)
 
 
 class Evaluation(Base):

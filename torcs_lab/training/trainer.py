@@ -273,6 +273,7 @@ class DDPGTrainer:
                     obs, info = env.reset(seed=episode_seed(config.seed, k),
                                           options={"track": track})
                     laps_before = -1  # on the grid: every lap is the agent's own
+                    lead_in_steps = 0
                     plan = starts.plan(k, lap_length_m(track))
                     if plan is not None:
                         handover = lead_in(env, obs, info, plan)
@@ -282,6 +283,7 @@ class DDPGTrainer:
                         else:
                             obs, info = handover.obs, handover.info
                             stats.lead_in_steps += handover.steps
+                            lead_in_steps = handover.steps
                             laps_before = int(info.get("laps", 0) or 0)
                     start_dist = float(obs["distRaced"][0])
                     x = sensed(obs)
@@ -390,6 +392,7 @@ class DDPGTrainer:
                     damage=float(info.get("damage", 0.0) or 0.0),
                     wall_s=stats.loop_end - t0,
                     reward_weights=weights.as_dict(),
+                    lead_in_steps=lead_in_steps,
                 )
                 ctx.record_episode(record)
                 recent.append(record.episode_return)
