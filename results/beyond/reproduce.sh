@@ -91,6 +91,11 @@ done
 # three at a time), and every final agent driven two laps a track, for flying laps
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-half-centre --seeds 0,1,2 \
   --workers 3 --db "$DB"
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-lr-decay --seeds 0,1,2 \
+  --workers 3 --db "$DB"
+torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start-lr-decay \
+  -v unscaled-5step-invert-random-start-half-centre -v unscaled-5step-invert-random-start \
+  -v unscaled-5step-invert-lr-decay --seeds 0,1,2 --db "$DB"
 NINE=g-track-1,forza,aalborg,alpine-1,wheel-1,g-track-2,e-track-3,ruudskogen,street-1
 mkdir -p results/beyond/flying-laps
 for a in final-recipe-s0 final-recipe-s1 final-recipe-s2 random-start-s0 random-start-s1 \
