@@ -218,11 +218,11 @@ def run_update_bench(batch: int = 32, threads: int | None = None, repeats: int =
     for r in range(repeats):
         say(f"repeat {r + 1}/{repeats}")
         loads.append(load_1m())
-        for i, (name, fn) in enumerate(contenders.items()):
+        for name, fn in contenders.items():
             t0 = time.perf_counter()
             fn()
             rates[name].append(n / (time.perf_counter() - t0))
-            if i == 0:  # the floor right after our block: the pair shares the machine's phase
+            if name == "ours":  # the floor right after our block: the pair shares the phase
                 for part_name, part in parts.items():
                     floor_ms[part_name].append(part() * 1e3)
     med = {k: statistics.median(v) for k, v in rates.items()}
