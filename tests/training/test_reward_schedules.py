@@ -87,6 +87,36 @@ def test_scheduled_value_by_hand() -> None:
     assert scheduled_value(0.25, 1000) == 0.25
 
 
+def test_a_stepwise_schedule_per_step_reads_the_step_not_the_episode() -> None:
+    per_step = StepwiseSchedule(kind="stepwise", steps=[(0, 1.0), (150_000, 0.75)], per="step")
+    # an episode takes the value in force at its first step, whatever its index
+    assert [scheduled_value(per_step, 5, s) for s in (0, 149_999, 150_000, 290_000)] == [
+        1.0, 1.0, 0.75, 0.75]
+    assert scheduled_value(per_step, 10_000, 0) == 1.0
+    per_episode = StepwiseSchedule(kind="stepwise", steps=[(0, 1.0), (150_000, 0.75)])
+    assert scheduled_value(per_episode, 5, 290_000) == 1.0
+    cfg = Reward(center=per_step)
+    assert weights_at(cfg, 3, 200_000).center == 0.75
+
+
+def test_per_is_left_out_of_the_hash_at_its_default() -> None:
+    from torcs_lab.common.config import RunConfig
+    marks = [[0, 1.0], [300, 0.5]]
+    before = RunConfig.model_validate(
+        {"reward": {"center": {"kind": "stepwise", "steps": marks}}})
+    explicit = RunConfig.model_validate(
+        {"reward": {"center": {"kind": "stepwise", "steps": marks, "per": "episode"}}})
+    per_step = RunConfig.model_validate(
+        {"reward": {"center": {"kind": "stepwise", "steps": marks, "per": "step"}}})
+    assert "per" not in before.to_json() and before.config_hash() == explicit.config_hash()
+    assert per_step.config_hash() != before.config_hash()
+    assert '"per":"step"' in per_step.to_json()
+    # --steps scales the marks of either clock by the same factor
+    scaled = per_step.scaled_to(per_step.steps // 10)
+    assert scaled.reward.center.steps == [(0, 1.0), (30, 0.5)]
+    assert scaled.reward.center.per == "step"
+
+
 def test_episode_limit_schedules() -> None:
     assert EpisodeSchedule().limit(0) == 2000
     assert EpisodeSchedule().limit(10_000) == 2000

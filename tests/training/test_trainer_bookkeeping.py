@@ -62,6 +62,17 @@ def test_episodes_follow_the_schedules_and_checkpoints_are_written(tmp_path: Pat
     assert ctx.last_progress["episode"] == len(eps)
 
 
+def test_a_schedule_per_step_follows_the_global_step(tmp_path: Path) -> None:
+    marks = [[0, 1.0], [200, 0.5], [350, 0.25]]
+    cfg = _config(reward={"center": {"kind": "stepwise", "steps": marks, "per": "step"}})
+    ctx = LocalRunContext(checkpoint_dir=tmp_path, episodes_file=tmp_path / "eps.jsonl")
+    _trainer().train(cfg, ctx)
+    eps = ctx.episodes
+    want = [1.0 if e.global_step < 200 else 0.5 if e.global_step < 350 else 0.25 for e in eps]
+    assert [e.reward_weights["center"] for e in eps] == want
+    assert set(want) == {1.0, 0.5, 0.25}  # episodes of 80, 100, 120, ... steps reach all three
+
+
 TD3_AGENT = {"warmup_steps": 50, "buffer_size": 2000, "actor_hidden": [32, 32],
              "critic_hidden": [32, 32], "twin_critics": True, "policy_delay": 2,
              "target_noise": 0.2}

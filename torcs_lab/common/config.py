@@ -72,21 +72,31 @@ class LinearSchedule(_Strict):
 
 
 class StepwiseSchedule(_Strict):
-    """Piecewise constant: ``steps = [[episode, value], ...]``; the first episode must be 0."""
+    """Piecewise constant: ``steps = [[at, value], ...]``; the first ``at`` must be 0.
+
+    ``per``: what ``at`` counts, the run's (0-based) episodes (the default) or its
+    environment steps, the value of an episode being the one in force at the step where
+    the episode starts. A schedule over steps reaches the same point of a run in every
+    seed, where one over episodes comes later in a seed whose episodes are longer (a
+    seed that drives: 300 episodes are 100,000 to 200,000 steps of the recipe's runs).
+    """
 
     kind: Literal["stepwise"]
     steps: list[tuple[Annotated[int, Field(ge=0)], float]]
+    per: Literal["episode", "step"] = "episode"
+
+    _added_fields = frozenset({"per"})
 
     @field_validator("steps")
     @classmethod
     def _sorted_from_zero(cls, v: list[tuple[int, float]]) -> list[tuple[int, float]]:
         if not v:
-            raise ValueError("stepwise schedule needs at least one [episode, value] pair")
+            raise ValueError("stepwise schedule needs at least one [at, value] pair")
         if v[0][0] != 0:
-            raise ValueError("stepwise schedule must start at episode 0")
+            raise ValueError("stepwise schedule must start at 0")
         eps = [e for e, _ in v]
         if eps != sorted(eps) or len(set(eps)) != len(eps):
-            raise ValueError("stepwise schedule episodes must be strictly increasing")
+            raise ValueError("stepwise schedule points must be strictly increasing")
         return v
 
 
@@ -97,19 +107,21 @@ def _non_negative(v: list[float]) -> list[float]:
 
 
 Scheduled = float | LinearSchedule | StepwiseSchedule
-"""A number held constant, or a schedule over episodes."""
+"""A number held constant, or a schedule over episodes (or, stepwise, over steps)."""
 
 
-def scheduled_value(value: Scheduled, episode: int) -> float:
-    """The value of a scheduled knob at (0-based) ``episode``."""
+def scheduled_value(value: Scheduled, episode: int, step: int = 0) -> float:
+    """The value of a scheduled knob at (0-based) ``episode``, which starts at the run's
+    environment step ``step`` (read only by a stepwise schedule ``per = "step"``)."""
     if isinstance(value, int | float):
         return float(value)
     if isinstance(value, LinearSchedule):
         frac = min(max(episode, 0) / value.episodes, 1.0)
         return value.start + (value.end - value.start) * frac
+    clock = step if value.per == "step" else episode
     current = value.steps[0][1]
-    for ep, v in value.steps:
-        if episode >= ep:
+    for at, v in value.steps:
+        if clock >= at:
             current = v
     return current
 
@@ -473,8 +485,9 @@ class RunConfig(_Strict):
         - a growing episode keeps its ``start`` and ``cap`` and grows by
           ``increment / f`` per episode;
         - a linear schedule over ``episodes`` episodes runs over ``episodes * f``;
-        - a stepwise schedule's episode marks are multiplied by ``f`` (rounded, and kept
-          strictly increasing by moving a mark that lands on its predecessor one episode on).
+        - a stepwise schedule's marks (episodes, or steps with ``per = "step"``) are
+          multiplied by ``f`` (rounded, and kept strictly increasing by moving a mark that
+          lands on its predecessor one on).
 
         ``eval_every`` is scaled by ``f`` too, so a run has as many evaluation points at any
         budget. Constant episode lengths, the exploration noise (its decay is in steps and the

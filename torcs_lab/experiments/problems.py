@@ -18,7 +18,8 @@ from torcs_lab.common.config import RunConfig
 _UNION_TAGS = {"float", "int", "LinearSchedule", "StepwiseSchedule"}
 _SCHEDULE_HELP = (
     'a number, or a schedule table: {kind = "linear", start = S, end = E, episodes = N} '
-    'or {kind = "stepwise", steps = [[0, v0], [episode, v1], ...]}'
+    'or {kind = "stepwise", steps = [[0, v0], [episode, v1], ...]} (per = "step": the marks '
+    'count environment steps)'
 )
 
 
@@ -181,7 +182,7 @@ def schedule_message(err: dict[str, Any], loc: tuple[str, ...]) -> str:
     if err["type"] == "extra_forbidden":
         return (
             "unknown key; a linear schedule has kind, start, end, episodes; a stepwise "
-            "schedule has kind, steps"
+            "schedule has kind, steps, per"
         )
     return str(err["msg"]).removeprefix("Value error, ")
 

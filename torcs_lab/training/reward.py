@@ -57,14 +57,15 @@ class RewardWeights:
         return out
 
 
-def weights_at(reward: Reward, episode: int) -> RewardWeights:
-    """The reward weights for (0-based) ``episode`` from the config's numbers or schedules."""
+def weights_at(reward: Reward, episode: int, step: int = 0) -> RewardWeights:
+    """The reward weights for (0-based) ``episode``, which starts at environment step
+    ``step``, from the config's numbers or schedules."""
     return RewardWeights(
-        speed=scheduled_value(reward.speed, episode),
-        lateral=scheduled_value(reward.lateral, episode),
-        center=scheduled_value(reward.center, episode),
-        progress=scheduled_value(reward.progress, episode),
-        offroad=scheduled_value(reward.offroad, episode),
+        speed=scheduled_value(reward.speed, episode, step),
+        lateral=scheduled_value(reward.lateral, episode, step),
+        center=scheduled_value(reward.center, episode, step),
+        progress=scheduled_value(reward.progress, episode, step),
+        offroad=scheduled_value(reward.offroad, episode, step),
         scale=reward.scale,
     )
 
@@ -123,7 +124,8 @@ class GaneshReward:
                              float(obs["trackPos"][0]), self.weights, self.units, vt)
 
 
-def episode_reward(config: RunConfig, episode: int) -> GaneshReward:
-    """The reward function of (0-based) ``episode`` of a run."""
-    return GaneshReward(weights_at(config.reward, episode), config.reward.units,
+def episode_reward(config: RunConfig, episode: int, step: int = 0) -> GaneshReward:
+    """The reward function of (0-based) ``episode`` of a run, which starts at its
+    environment step ``step``."""
+    return GaneshReward(weights_at(config.reward, episode, step), config.reward.units,
                         config.control_hz)

@@ -259,7 +259,7 @@ class DDPGTrainer:
                 # then is this episode's start, so a resume replays it exactly
                 start = self._snapshot(agent, state, rng, recent, limit)
                 track = config.tracks[int(rng.integers(len(config.tracks)))]
-                reward_fn = episode_reward(config, k)
+                reward_fn = episode_reward(config, k, state.global_step)
                 weights = reward_fn.weights
                 t0 = time.monotonic()
                 first_step = state.global_step
