@@ -171,7 +171,7 @@ tracks = ["g-track-1", "no-such-track"]
     ("schedule", "needle"),
     [
         ('{ kind = "linear", start = 1.0 }', "Field required"),
-        ('{ kind = "stepwise", steps = [[3, 0.5]] }', "must start at episode 0"),
+        ('{ kind = "stepwise", steps = [[3, 0.5]] }', "must start at 0"),
         ('{ kind = "stepwise", steps = [[0, 1.0], [5, 0.5], [2, 0.1]] }', "strictly increasing"),
         ('{ kind = "cosine", start = 1.0 }', "kind must be 'linear' or 'stepwise'"),
         ('"half"', "a number, or a schedule table"),
