@@ -110,6 +110,23 @@ for spec in run113:random-start-s3 run114:random-start-s4 run115:final-recipe-s3
   torcs-lab drive --agent "$TMP/a.agent.pt" --track "$NINE" --laps 2 --json --db "$DB" \
     > "results/beyond/flying-laps/${spec##*:}-${spec%%:*}.jsonl"
 done
+# 2026-12-21, session 5 (AMD EPYC Zen 4): random starts with the centre penalty lowered
+# late, over episodes (runs 124-126) and over steps (runs 127-129), three at a time, and
+# their final agents driven two laps a track
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-late-half-centre \
+  --seeds 0,1,2 --workers 3 --db "$DB"
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-centre-falls \
+  --seeds 0,1,2 --workers 3 --db "$DB"
+torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start-centre-falls \
+  -v unscaled-5step-invert-random-start-late-half-centre -v unscaled-5step-invert-random-start \
+  --seeds 0,1,2 --db "$DB"
+for spec in run124:random-start-late-half-centre-s0 run125:random-start-late-half-centre-s1 \
+            run126:random-start-late-half-centre-s2 run127:random-start-centre-falls-s0 \
+            run128:random-start-centre-falls-s1 run129:random-start-centre-falls-s2; do
+  torcs-lab export-agent "${spec%%:*}" --checkpoint latest --db "$DB" -o "$TMP/a.agent.pt"
+  torcs-lab drive --agent "$TMP/a.agent.pt" --track "$NINE" --laps 2 --json --db "$DB" \
+    > "results/beyond/flying-laps/${spec##*:}-${spec%%:*}.jsonl"
+done
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"

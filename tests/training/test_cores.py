@@ -21,10 +21,11 @@ def test_auto_wants_two_cores_per_run(monkeypatch: pytest.MonkeyPatch, cpus: int
     assert update_thread_wanted(runs) is wanted  # told instead of read
 
 
-def test_off_by_default(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_auto_by_default(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv(ENV_UPDATE_THREAD, raising=False)
-    monkeypatch.setattr(cores, "usable_cpus", lambda: 64)
-    assert update_thread_wanted(1) is False
+    monkeypatch.setattr(cores, "usable_cpus", lambda: 2)
+    assert update_thread_wanted(1) is True  # a lone run on two cores
+    assert update_thread_wanted(2) is False  # two runs share them
 
 
 def test_on_and_off_override(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -93,7 +93,7 @@ class StepwiseSchedule(_Strict):
         if not v:
             raise ValueError("stepwise schedule needs at least one [at, value] pair")
         if v[0][0] != 0:
-            raise ValueError("stepwise schedule must start at 0 (its first mark: episode or step 0)")
+            raise ValueError("stepwise schedule must start at 0 (its first mark: episode or step)")
         eps = [e for e, _ in v]
         if eps != sorted(eps) or len(set(eps)) != len(eps):
             raise ValueError("stepwise schedule points must be strictly increasing")

@@ -10,8 +10,8 @@ thread) on a real ``TorcsEnv``: paper networks, batch 32, a small warm-up, one
 gradient update per environment step (run while TORCS simulates that step: the
 trainer's overlap: the update may also run on the native backend's own thread while the loop
 also reads the answer and stores the transition, or on the loop's thread; each repeat
-measures both, and ``steps_per_s`` is the trainer's default's, off unless
-``TORCS_LAB_UPDATE_THREAD`` says otherwise). The rate counts
+measures both, and ``steps_per_s`` is the trainer's default's: the thread where there are
+two cores per run, unless ``TORCS_LAB_UPDATE_THREAD`` says otherwise). The rate counts
 the steps after the first update (env step + action + reward + replay write + one update
 each), so the warm-up does not flatter it. ``--runs K`` starts K such processes at once
 (behind a barrier) and reports their summed steps over the common wall time.

@@ -4,15 +4,17 @@ With the update thread (``DDPGTrainer(update_thread=True)``) a run keeps two thr
 learner, and the loop that talks to TORCS and then waits, spinning, for the learner (a
 sleeping thread wakes 0.2-0.4 ms late on a VM, a large share of a 2-4 ms step). That pays only
 while every run has two cores; runs that share cores are faster with the update on the loop's
-own thread. ``TORCS_LAB_UPDATE_THREAD`` = ``off`` (the default) keeps the update on the
-loop's thread, ``on`` forces the thread, ``auto`` uses it when the CPUs this process may run
-on are at least twice the runs training at once on this machine: ``TORCS_LAB_RUNS_AT_ONCE``,
-which the local executor sets for its worker processes (``--workers``), else 1 (two separate
-``torcs-lab run`` commands on one machine do not know of each other).
+own thread. ``TORCS_LAB_UPDATE_THREAD`` = ``auto`` (the default) uses the thread when the CPUs
+this process may run on are at least twice the runs training at once on this machine:
+``TORCS_LAB_RUNS_AT_ONCE``, which the local executor sets for its worker processes
+(``--workers``), else 1; ``on`` forces the thread, ``off`` keeps the update on the loop's
+thread. Two separate ``torcs-lab run`` commands on one machine do not know of each other:
+give them ``TORCS_LAB_UPDATE_THREAD=off``, or run them as one command with ``--workers``.
 
-Off by default because it did not win clearly where it was measured (a 2-core AMD EPYC Zen 3
-VM, 2026-12-21, docs/benchmarks.md): interleaved with the update on the loop's thread in one
-process, 0.91-1.05x (median ~1.0), while it holds a second core.
+``auto`` by default since it won in every call on a 2-core AMD EPYC Zen 4 VM (2026-12-21,
+docs/benchmarks.md: 1.03-1.18x the update on the loop's thread, interleaved in one process,
+five calls; 2.24x the pre-issue-10 code end to end against 1.91x) and by ~1.04x over eight
+calls on a Zen 3 VM (0.91-1.06x), where it had been off for a while.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from collections.abc import Iterator
 ENV_UPDATE_THREAD = "TORCS_LAB_UPDATE_THREAD"
 ENV_RUNS_AT_ONCE = "TORCS_LAB_RUNS_AT_ONCE"
 CHOICES = ("auto", "on", "off")
-DEFAULT = "off"
+DEFAULT = "auto"
 
 
 def usable_cpus() -> int:

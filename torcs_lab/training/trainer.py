@@ -103,8 +103,9 @@ class DDPGTrainer:
     backend's own thread while this thread sends the action, reads the answer, computes the
     reward and stores the transition (the agent's ``update(background=True)``; the same
     results bit for bit); False keeps it on this thread, between sending the action and
-    reading the answer. ``None``: ``torcs_lab.training.cores.update_thread_wanted()`` (off
-    unless ``TORCS_LAB_UPDATE_THREAD`` says on, or auto with two cores per run). Without the
+    reading the answer. ``None``: ``torcs_lab.training.cores.update_thread_wanted()`` (on
+    where there are two cores per run training at once, unless ``TORCS_LAB_UPDATE_THREAD``
+    says otherwise). Without the
     native backend (or with parameter noise) it is always the latter.
     """
 
