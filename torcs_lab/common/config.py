@@ -77,8 +77,9 @@ class StepwiseSchedule(_Strict):
     ``per``: what ``at`` counts, the run's (0-based) episodes (the default) or its
     environment steps, the value of an episode being the one in force at the step where
     the episode starts. A schedule over steps reaches the same point of a run in every
-    seed, where one over episodes comes later in a seed whose episodes are longer (a
-    seed that drives: 300 episodes are 100,000 to 200,000 steps of the recipe's runs).
+    seed, where one over episodes comes later in a seed whose episodes are longer (the
+    seeds that drive: episode 300 came at 171,000-262,000 steps in runs 124-126 of
+    results/beyond).
     """
 
     kind: Literal["stepwise"]
