@@ -8,6 +8,7 @@ import pytest
 from typer.testing import CliRunner
 
 from torcs_lab.cli import app
+from torcs_lab.training.cores import update_thread_wanted
 
 pytestmark = pytest.mark.torcs
 
@@ -25,9 +26,12 @@ def test_bench_train_json(torcs_robot: None) -> None:
     assert out["parallel_ratio"] == pytest.approx(
         out["parallel_steps_per_s"] / out["steps_per_s"])
     assert len(out["single_samples"]) == 1 and len(out["parallel_samples"]) == 1
-    # both ways of updating were measured; steps_per_s is the default's (the loop's thread)
-    assert out["update_thread"] == {"single": False, "parallel": False}
-    assert out["steps_per_s"] == out["inline_update_steps_per_s"]
+    # both ways of updating were measured; steps_per_s is the default's: the update thread
+    # for a lone run with two cores, the loop's thread for runs that share them
+    single, parallel = update_thread_wanted(1), update_thread_wanted(2)
+    assert out["update_thread"] == {"single": single, "parallel": parallel}
+    assert out["steps_per_s"] == (out["update_thread_steps_per_s"] if single
+                                  else out["inline_update_steps_per_s"])
     assert out["update_thread_steps_per_s"] > 0
     assert out["update_thread_ratio"] == pytest.approx(
         out["update_thread_steps_per_s"] / out["inline_update_steps_per_s"])
