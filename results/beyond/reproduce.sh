@@ -127,6 +127,13 @@ for spec in run124:random-start-late-half-centre-s0 run125:random-start-late-hal
   torcs-lab drive --agent "$TMP/a.agent.pt" --track "$NINE" --laps 2 --json --db "$DB" \
     > "results/beyond/flying-laps/${spec##*:}-${spec%%:*}.jsonl"
 done
+# the recipe's seeds 5-7 on the same Zen 4 machine (runs 117 (restarted), 130, 131)
+torcs-lab run beyond --seeds 5,6,7 --workers 3 --db "$DB"
+for spec in run117:final-recipe-s5 run130:final-recipe-s6 run131:final-recipe-s7; do
+  torcs-lab export-agent "${spec%%:*}" --checkpoint latest --db "$DB" -o "$TMP/a.agent.pt"
+  torcs-lab drive --agent "$TMP/a.agent.pt" --track "$NINE" --laps 2 --json --db "$DB" \
+    > "results/beyond/flying-laps/${spec##*:}-${spec%%:*}.jsonl"
+done
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
