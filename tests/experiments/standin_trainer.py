@@ -57,7 +57,7 @@ class StandInTrainer:
             length = min(config.episode.limit(index), config.steps - step)
             track = config.tracks[rng.randrange(len(config.tracks))]
             weights = {
-                k: scheduled_value(getattr(config.reward, k), index)
+                k: scheduled_value(getattr(config.reward, k), index, step)
                 for k in ("speed", "lateral", "center")
             }
             if sleep_s:
