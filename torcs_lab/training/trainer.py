@@ -105,8 +105,8 @@ class DDPGTrainer:
     results bit for bit); False keeps it on this thread, between sending the action and
     reading the answer. ``None``: ``torcs_lab.training.cores.update_thread_wanted()`` (on
     where there are two cores per run training at once, unless ``TORCS_LAB_UPDATE_THREAD``
-    says otherwise). Without the
-    native backend (or with parameter noise) it is always the latter.
+    says otherwise). Without the native backend (or with parameter noise) it is always the
+    latter.
     """
 
     def __init__(self, device: str = "cpu", show_progress: bool = False, *,
