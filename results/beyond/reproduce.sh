@@ -134,6 +134,11 @@ for spec in run117:final-recipe-s5 run130:final-recipe-s6 run131:final-recipe-s7
   torcs-lab drive --agent "$TMP/a.agent.pt" --track "$NINE" --laps 2 --json --db "$DB" \
     > "results/beyond/flying-laps/${spec##*:}-${spec%%:*}.jsonl"
 done
+# 2026-12-21, session 6 (Zen 4): random starts on the recipe's seeds 5-7 (runs 132-134)
+torcs-lab run beyond --variant unscaled-5step-invert-random-start --seeds 5,6,7 --workers 3 \
+  --db "$DB"
+torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start \
+  -v unscaled-5step-invert --seeds 0,1,2,3,4,5,6,7 --db "$DB"
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
