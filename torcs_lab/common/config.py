@@ -285,6 +285,9 @@ class AgentConfig(_Strict):
     ``none``; the critic follows the paper and has none). ``final_init``: output layers are
     initialised uniform in +-final_init. ``weight_decay``: L2 on the critic (Adam).
     ``warmup_steps``: env steps collected before the first gradient update.
+    ``gamma``: the discount per decision, so its horizon, ~1 / (1 - gamma) decisions, is a
+    time only together with the control rate: the paper's 0.99 at 50 Hz looks ~2 s ahead,
+    the same 0.99 at 10 Hz ~10 s (``control_hz``; the beyond experiment's gamma variants).
 
     TD3's three changes to DDPG (Fujimoto et al. 2018, "Addressing Function Approximation
     Error in Actor-Critic Methods"), beyond the paper and off by default. Any of them on
