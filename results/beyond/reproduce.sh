@@ -139,6 +139,34 @@ torcs-lab run beyond --variant unscaled-5step-invert-random-start --seeds 5,6,7 
   --db "$DB"
 torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start \
   -v unscaled-5step-invert --seeds 0,1,2,3,4,5,6,7 --db "$DB"
+# the discount matched to the control rate (runs 135-137, 141-143): final agents and the
+# agents picked on the training tracks driven two laps a track, the picked ones of seeds 1-2
+# on the 11 road tracks no config names
+for g in 95 98; do
+  torcs-lab run beyond --variant "unscaled-5step-invert-random-start-gamma-$g" --seeds 0,1,2 \
+    --workers 3 --db "$DB"
+done
+torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start-gamma-98 \
+  -v unscaled-5step-invert-random-start-gamma-95 \
+  -v unscaled-5step-invert-random-start-late-half-centre --seeds 0,1,2 --db "$DB"
+torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start-gamma-98 \
+  --seeds 0,1,2 --pick train-best --db "$DB"
+for spec in run135:random-start-gamma-95-s0 run136:random-start-gamma-95-s1 \
+            run137:random-start-gamma-95-s2 run141:random-start-gamma-98-s0 \
+            run142:random-start-gamma-98-s1 run143:random-start-gamma-98-s2; do
+  torcs-lab export-agent "${spec%%:*}" --checkpoint latest --db "$DB" -o "$TMP/a.agent.pt"
+  torcs-lab drive --agent "$TMP/a.agent.pt" --track "$NINE" --laps 2 --json --db "$DB" \
+    > "results/beyond/flying-laps/${spec##*:}-${spec%%:*}.jsonl"
+done
+for spec in run141:random-start-gamma-98-s0 run142:random-start-gamma-98-s1 \
+            run143:random-start-gamma-98-s2; do
+  torcs-lab export-agent "${spec%%:*}" --checkpoint eval-best --db "$DB" -o "$TMP/a.agent.pt"
+  torcs-lab drive --agent "$TMP/a.agent.pt" --track "$NINE" --laps 2 --json --db "$DB" \
+    > "results/beyond/flying-laps/${spec##*:}-${spec%%:*}-eval-best.jsonl"
+  [ "${spec%%:*}" = run141 ] || torcs-lab drive --agent "$TMP/a.agent.pt" --json --db "$DB" \
+    --track alpine-2,brondehach,corkscrew,e-track-1,e-track-2,e-track-4,e-track-6,eroad,g-track-3,ole-road-1,wheel-2 \
+    > "results/beyond/${spec##*:}-unnamed-road-tracks.jsonl"
+done
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
