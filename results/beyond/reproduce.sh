@@ -167,6 +167,22 @@ for spec in run141:random-start-gamma-98-s0 run142:random-start-gamma-98-s1 \
     --track alpine-2,brondehach,corkscrew,e-track-1,e-track-2,e-track-4,e-track-6,eroad,g-track-3,ole-road-1,wheel-2 \
     > "results/beyond/${spec##*:}-unnamed-road-tracks.jsonl"
 done
+# gamma 0.98 on seeds 5-7 (runs 144-146)
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-98 --seeds 5,6,7 \
+  --workers 3 --db "$DB"
+for pick in final train-best; do
+  torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start-gamma-98 \
+    --seeds 0,1,2,5,6,7 --pick "$pick" --db "$DB"
+done
+for spec in run144:random-start-gamma-98-s5 run145:random-start-gamma-98-s6 \
+            run146:random-start-gamma-98-s7; do
+  for ckpt in latest eval-best; do
+    torcs-lab export-agent "${spec%%:*}" --checkpoint "$ckpt" --db "$DB" -o "$TMP/a.agent.pt"
+    suffix=$([ "$ckpt" = eval-best ] && echo -eval-best)
+    torcs-lab drive --agent "$TMP/a.agent.pt" --track "$NINE" --laps 2 --json --db "$DB" \
+      > "results/beyond/flying-laps/${spec##*:}-${spec%%:*}$suffix.jsonl"
+  done
+done
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
