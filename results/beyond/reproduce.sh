@@ -183,6 +183,11 @@ for spec in run144:random-start-gamma-98-s5 run145:random-start-gamma-98-s6 \
       > "results/beyond/flying-laps/${spec##*:}-${spec%%:*}$suffix.jsonl"
   done
 done
+# the two fastest picked gamma-0.98 agents as small files
+for spec in run142:random-start-gamma-98-s1 run143:random-start-gamma-98-s2; do
+  torcs-lab export-agent "${spec%%:*}" --checkpoint eval-best --db "$DB" \
+    -o "results/beyond/${spec##*:}.agent.pt"
+done
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
