@@ -104,11 +104,16 @@ for a in final-recipe-s0 final-recipe-s1 final-recipe-s2 random-start-s0 random-
     --db "$DB" > "results/beyond/flying-laps/$a.jsonl"
 done
 TMP=$(mktemp -d)
+# flying_laps RUN NAME CHECKPOINT: RUN's agent at CHECKPOINT (latest or eval-best), exported
+# to $TMP/a.agent.pt, driven two laps on each of the nine tracks
+flying_laps() {
+  torcs-lab export-agent "$1" --checkpoint "$3" --db "$DB" -o "$TMP/a.agent.pt"
+  torcs-lab drive --agent "$TMP/a.agent.pt" --track "$NINE" --laps 2 --json --db "$DB" \
+    > "results/beyond/flying-laps/$2-$1$([ "$3" = eval-best ] && echo -eval-best).jsonl"
+}
 for spec in run113:random-start-s3 run114:random-start-s4 run115:final-recipe-s3 \
             run116:final-recipe-s4; do  # their final agents, exported for the drive only
-  torcs-lab export-agent "${spec%%:*}" --checkpoint latest --db "$DB" -o "$TMP/a.agent.pt"
-  torcs-lab drive --agent "$TMP/a.agent.pt" --track "$NINE" --laps 2 --json --db "$DB" \
-    > "results/beyond/flying-laps/${spec##*:}-${spec%%:*}.jsonl"
+  flying_laps "${spec%%:*}" "${spec##*:}" latest
 done
 # 2026-12-21, session 5 (AMD EPYC Zen 4): random starts with the centre penalty lowered
 # late, over episodes (runs 124-126) and over steps (runs 127-129), three at a time, and
@@ -123,16 +128,12 @@ torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start-
 for spec in run124:random-start-late-half-centre-s0 run125:random-start-late-half-centre-s1 \
             run126:random-start-late-half-centre-s2 run127:random-start-centre-falls-s0 \
             run128:random-start-centre-falls-s1 run129:random-start-centre-falls-s2; do
-  torcs-lab export-agent "${spec%%:*}" --checkpoint latest --db "$DB" -o "$TMP/a.agent.pt"
-  torcs-lab drive --agent "$TMP/a.agent.pt" --track "$NINE" --laps 2 --json --db "$DB" \
-    > "results/beyond/flying-laps/${spec##*:}-${spec%%:*}.jsonl"
+  flying_laps "${spec%%:*}" "${spec##*:}" latest
 done
 # the recipe's seeds 5-7 on the same Zen 4 machine (runs 117 (restarted), 130, 131)
 torcs-lab run beyond --seeds 5,6,7 --workers 3 --db "$DB"
 for spec in run117:final-recipe-s5 run130:final-recipe-s6 run131:final-recipe-s7; do
-  torcs-lab export-agent "${spec%%:*}" --checkpoint latest --db "$DB" -o "$TMP/a.agent.pt"
-  torcs-lab drive --agent "$TMP/a.agent.pt" --track "$NINE" --laps 2 --json --db "$DB" \
-    > "results/beyond/flying-laps/${spec##*:}-${spec%%:*}.jsonl"
+  flying_laps "${spec%%:*}" "${spec##*:}" latest
 done
 # 2026-12-21, session 6 (Zen 4): random starts on the recipe's seeds 5-7 (runs 132-134)
 torcs-lab run beyond --variant unscaled-5step-invert-random-start --seeds 5,6,7 --workers 3 \
@@ -154,18 +155,13 @@ torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start-
 for spec in run135:random-start-gamma-95-s0 run136:random-start-gamma-95-s1 \
             run137:random-start-gamma-95-s2 run141:random-start-gamma-98-s0 \
             run142:random-start-gamma-98-s1 run143:random-start-gamma-98-s2; do
-  torcs-lab export-agent "${spec%%:*}" --checkpoint latest --db "$DB" -o "$TMP/a.agent.pt"
-  torcs-lab drive --agent "$TMP/a.agent.pt" --track "$NINE" --laps 2 --json --db "$DB" \
-    > "results/beyond/flying-laps/${spec##*:}-${spec%%:*}.jsonl"
+  flying_laps "${spec%%:*}" "${spec##*:}" latest
 done
 for spec in run141:random-start-gamma-98-s0 run142:random-start-gamma-98-s1 \
             run143:random-start-gamma-98-s2; do
-  torcs-lab export-agent "${spec%%:*}" --checkpoint eval-best --db "$DB" -o "$TMP/a.agent.pt"
-  torcs-lab drive --agent "$TMP/a.agent.pt" --track "$NINE" --laps 2 --json --db "$DB" \
-    > "results/beyond/flying-laps/${spec##*:}-${spec%%:*}-eval-best.jsonl"
-  [ "${spec%%:*}" = run141 ] || torcs-lab drive --agent "$TMP/a.agent.pt" --json --db "$DB" \
-    --track alpine-2,brondehach,corkscrew,e-track-1,e-track-2,e-track-4,e-track-6,eroad,g-track-3,ole-road-1,wheel-2 \
-    > "results/beyond/${spec##*:}-unnamed-road-tracks.jsonl"
+  flying_laps "${spec%%:*}" "${spec##*:}" eval-best
+  [ "${spec%%:*}" = run141 ] || torcs-lab drive --agent "$TMP/a.agent.pt" --track "$UNNAMED" \
+    --json --db "$DB" > "results/beyond/${spec##*:}-unnamed-road-tracks.jsonl"
 done
 # gamma 0.98 on seeds 5-7 (runs 144-146)
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-98 --seeds 5,6,7 \
@@ -176,12 +172,7 @@ for pick in final train-best; do
 done
 for spec in run144:random-start-gamma-98-s5 run145:random-start-gamma-98-s6 \
             run146:random-start-gamma-98-s7; do
-  for ckpt in latest eval-best; do
-    torcs-lab export-agent "${spec%%:*}" --checkpoint "$ckpt" --db "$DB" -o "$TMP/a.agent.pt"
-    suffix=$([ "$ckpt" = eval-best ] && echo -eval-best)
-    torcs-lab drive --agent "$TMP/a.agent.pt" --track "$NINE" --laps 2 --json --db "$DB" \
-      > "results/beyond/flying-laps/${spec##*:}-${spec%%:*}$suffix.jsonl"
-  done
+  for ckpt in latest eval-best; do flying_laps "${spec%%:*}" "${spec##*:}" "$ckpt"; done
 done
 # the two fastest picked gamma-0.98 agents as small files
 for spec in run142:random-start-gamma-98-s1 run143:random-start-gamma-98-s2; do
@@ -234,8 +225,7 @@ for spec in run45:unscaled-one-pedal-steer-limit-s2 run49:unscaled-one-pedal-5st
   torcs-lab export-agent "${spec%%:*}" --checkpoint latest --db "$DB" \
     -o "results/beyond/${spec##*:}.agent.pt"
 done
-# the agents on the 11 installed road tracks that no config names
-UNNAMED=alpine-2,brondehach,corkscrew,e-track-1,e-track-2,e-track-4,e-track-6,eroad,g-track-3,ole-road-1,wheel-2
+# the agents on the 11 installed road tracks that no config names ($UNNAMED)
 for a in one-pedal-demo-s0 unscaled-one-pedal-s2 unscaled-one-pedal-300k-s2 \
          unscaled-one-pedal-steer-limit-s2 unscaled-one-pedal-5step-s0 unscaled-one-pedal-5step-s1 \
          unscaled-5step-s0 unscaled-5step-s1; do
