@@ -459,3 +459,67 @@ def test_a_mirrored_replay_stores_each_row_and_its_mirror_image(n_step: int) -> 
     torch.testing.assert_close(m["action"][1::2], p["action"] * torch.tensor([-1.0, 1, 1]))
     for k in ("reward", "terminated", "truncated"):
         torch.testing.assert_close(m[k][1::2], p[k])
+
+
+@pytest.mark.parametrize("background", [False, True])
+@pytest.mark.parametrize("impl", [NATIVE, "python", "autograd"])
+def test_an_actor_average_is_a_readout_that_leaves_training_as_it_was(impl: str,
+                                                                      background: bool) -> None:
+    """With ``actor_average_updates`` the exploring actions, losses and networks are bitwise
+    those of the same agent without it; ``act(explore=False)`` runs the weights' moving
+    average, computed here by hand after each update."""
+    n = 7
+    averaged = make_agent(small_config(actor_average_updates=n), seed=2, impl=impl)
+    plain = make_agent(small_config(), seed=2, impl=impl)
+    assert averaged.policy is averaged.actor_average and plain.policy is plain.actor
+    by_hand = [p.detach().clone() for p in averaged.actor.parameters()]
+    obs_probe = np.linspace(-1, 1, OBS).astype(np.float32)
+    env_a, env_p = StandInEnv(0), StandInEnv(0)
+    for agent in (averaged, plain):
+        agent.episode_start()
+    obs_a, obs_p = env_a.reset(), env_p.reset()
+    for _ in range(90):
+        a, b = averaged.act(obs_a), plain.act(obs_p)
+        assert np.array_equal(a, b)
+        nxt_a, r, term, trunc = env_a.step(a)
+        nxt_p, *_ = env_p.step(b)
+        averaged.observe(obs_a, a, r, nxt_a, term, trunc)
+        plain.observe(obs_p, b, r, nxt_p, term, trunc)
+        ran = averaged.update(background=background)
+        plain.update(background=background)
+        averaged.settle()
+        plain.settle()
+        if ran is not None:
+            for h, p in zip(by_hand, averaged.actor.parameters(), strict=True):
+                h += (p.detach() - h) / n
+        obs_a, obs_p = nxt_a, nxt_p
+        if term or trunc:
+            obs_a, obs_p = env_a.reset(), env_p.reset()
+            averaged.episode_start()
+            plain.episode_start()
+    assert averaged.updates == plain.updates > 0
+    for x, y in zip(_params(averaged), _params(plain), strict=True):
+        assert torch.equal(x, y)
+    for h, p in zip(by_hand, averaged.policy.parameters(), strict=True):
+        torch.testing.assert_close(p.detach(), h, rtol=1e-5, atol=1e-6)
+    with torch.no_grad():
+        expect = averaged.policy(torch.from_numpy(obs_probe)[None])[0].numpy()
+        online = averaged.actor(torch.from_numpy(obs_probe)[None])[0].numpy()
+    got = averaged.act(obs_probe, explore=False)
+    np.testing.assert_allclose(got, np.clip(expect, LOW, HIGH), rtol=1e-5, atol=1e-6)
+    assert not np.allclose(got, np.clip(online, LOW, HIGH), atol=1e-6)
+
+
+def test_an_actor_average_is_saved_and_loaded(tmp_path: Path) -> None:
+    agent = make_agent(small_config(actor_average_updates=5))
+    run(agent, StandInEnv(0), 80)
+    agent.save(tmp_path / "c.pt")
+    loaded = DDPGAgent.load(tmp_path / "c.pt")
+    assert loaded.actor_average is not None
+    for p, q in zip(agent.policy.parameters(), loaded.policy.parameters(), strict=True):
+        assert torch.equal(p, q)
+    obs = np.ones(OBS, np.float32)
+    assert np.array_equal(agent.act(obs, explore=False), loaded.act(obs, explore=False))
+    # the default config leaves the option out of the run's identity (old hashes hold)
+    assert "actor_average_updates" not in AgentConfig().identity()
+    assert AgentConfig(actor_average_updates=5).identity()["actor_average_updates"] == 5

@@ -109,3 +109,33 @@ def test_one_pedal_agent_trains_exports_and_drives(torcs_robot: None, tmp_path: 
     # and the steer the car got, within the speed's share of the lock
     limit = frame["speed_kmh"].map(lambda v: steer_scale(v, 20.0))
     assert (frame["steer"].abs() <= limit + 2e-3).all()  # (stored to 1e-4, speeds to 1e-2)
+
+
+def test_an_actor_average_is_what_the_agent_file_and_the_checkpoint_drive(
+        tmp_path: Path) -> None:
+    """With ``agent.actor_average_updates`` the exported file and the checkpoint read as a
+    driver hold the weight average (the deterministic policy), not the actor."""
+    import torch
+
+    from torcs_lab.common.control import action_layout
+    from torcs_lab.training.parts import make_agent
+
+    cfg = RunConfig.model_validate({"tracks": ["g-track-1"], "steps": 300,
+                                    "agent": {"actor_average_updates": 4}})
+    dim = make_observation_builder(cfg).dim
+    layout = action_layout(cfg.pedals)
+    low, high = np.array(layout.low), np.array(layout.high)
+    agent = make_agent(cfg, dim, "cpu")
+    assert agent.actor_average is not None
+    with torch.no_grad():  # an average apart from the actor
+        for p in agent.actor_average.parameters():
+            p.add_(0.05)
+    agent.save(tmp_path / "latest.pt")
+    x = np.random.default_rng(0).standard_normal(dim).astype(np.float32)
+    expect = agent.act(x, explore=False)
+    out = export_agent(tmp_path / "latest.pt", cfg, tmp_path / "avg.agent.pt", source="avg")
+    for driver in (load_driver(out), load_driver(tmp_path / "latest.pt", cfg)):
+        np.testing.assert_allclose(driver.act(x), expect, rtol=1e-5, atol=1e-6)
+    with torch.no_grad():
+        online = agent.actor(torch.from_numpy(x)[None])[0].numpy()
+    assert not np.allclose(np.clip(online, low, high), expect, atol=1e-4)

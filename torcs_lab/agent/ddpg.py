@@ -231,6 +231,22 @@ class DDPGAgent:
             if self._perturbed is not None:
                 self._act_flat[id(self._perturbed)] = flatten_parameters(self._perturbed)[0]
 
+        # AgentConfig.actor_average_updates: the deterministic policy is this average of the
+        # actor's weights (None: the actor itself); updates read and write the actor only
+        self.actor_average: Actor | None = None
+        self._average_pairs: tuple[list[torch.Tensor], list[torch.Tensor]] = ([], [])
+        if cfg.actor_average_updates > 0:
+            self.actor_average = copy.deepcopy(self.actor).requires_grad_(False).eval()
+            average_flat = flatten_parameters(self.actor_average)[0]
+            if self._act_flat:
+                self._act_flat[id(self.actor_average)] = average_flat
+            # parameters and float buffers (batch norm's running statistics) alike
+            self._average_pairs = (
+                [t for t in self.actor_average.state_dict(keep_vars=True).values()
+                 if t.is_floating_point()],
+                [t for t in self.actor.state_dict(keep_vars=True).values()
+                 if t.is_floating_point()])
+
         self.buffer = ReplayBuffer(cfg.buffer_size, self.obs_dim, self.action_dim,
                                    cfg.batch_size, self.device)
         self._in_flight = False  # an update(background=True) not yet settled
@@ -266,7 +282,8 @@ class DDPGAgent:
         if self._in_flight:
             self.settle()
         x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).reshape(1, self.obs_dim)
-        net = self._perturbed if (explore and self._perturbed is not None) else self.actor
+        net = self._perturbed if (explore and self._perturbed is not None) else \
+            self.actor if explore else self.policy
         flat = self._act_flat.get(id(net))
         if flat is not None:  # the native backend: one call instead of ~10 torch ops
             a = self._fused.actor_forward_native(flat, x)[0].numpy()  # type: ignore[union-attr]
@@ -275,6 +292,12 @@ class DDPGAgent:
         if explore and self.noise is not None:
             a = a + self.noise_scale() * self.noise.sample()
         return np.clip(a, self.action_low, self.action_high).astype(np.float32, copy=False)
+
+    @property
+    def policy(self) -> Actor:
+        """The deterministic policy: what ``act(explore=False)`` runs, evaluations drive and
+        agent files hold; the actor, or its weight average (``actor_average_updates``)."""
+        return self.actor_average if self.actor_average is not None else self.actor
 
     def set_lr_scale(self, scale: float) -> None:
         """Run the following updates at ``scale`` times the configured learning rates
@@ -370,6 +393,14 @@ class DDPGAgent:
             assert self._fused is not None
             self._in_flight = False
             self.last_losses = _fused_losses(self._fused.wait())
+            self._average_step()
+
+    def _average_step(self) -> None:
+        """Move the weight average 1/N of the way to the actor (after each update)."""
+        if self.actor_average is not None:
+            with torch.no_grad():
+                torch._foreach_lerp_(self._average_pairs[0], self._average_pairs[1],
+                                     1.0 / self.config.actor_average_updates)
 
     def update(self, background: bool = False) -> dict[str, float] | None:
         """One gradient update of critic, actor and targets.
@@ -403,6 +434,7 @@ class DDPGAgent:
             b = self.buffer.sample(self._gen)
             out = self._autograd_step(b.obs, b.action, b.reward, b.next_obs, b.terminated)
         self.updates += 1
+        self._average_step()
         if self.param_noise is not None and self.updates % self.param_noise.adapt_every == 0:
             assert self._scratch is not None
             obs = self.buffer.sample_obs(cfg.batch_size, self._gen)
@@ -510,6 +542,8 @@ class DDPGAgent:
             "seed": self.seed,
             "update_impl": self.update_impl,
             "actor": self.actor.state_dict(),
+            "actor_average": self.actor_average.state_dict()
+            if self.actor_average is not None else None,
             "critic": self.critic.state_dict(),
             "actor_target": self.actor_target.state_dict(),
             "critic_target": self.critic_target.state_dict(),
@@ -644,6 +678,8 @@ class DDPGAgent:
         """Restore from ``state_dict`` output (networks must have the same shapes)."""
         self.settle()
         self.actor.load_state_dict(st["actor"])
+        if self.actor_average is not None:  # a file without one does not fit: KeyError
+            self.actor_average.load_state_dict(st["actor_average"])
         self.critic.load_state_dict(st["critic"])
         self.actor_target.load_state_dict(st["actor_target"])
         self.critic_target.load_state_dict(st["critic_target"])

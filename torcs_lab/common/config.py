@@ -363,10 +363,19 @@ class AgentConfig(_Strict):
     linearly with the run's steps, from ``actor_lr`` / ``critic_lr`` at step 0 to
     ``lr_decay_to`` times them at the run's last step (``torcs_lab.training.parts.lr_scale``),
     so the policy that ends the run has stopped moving far between evaluations."""
+    actor_average_updates: Annotated[int, Field(ge=0)] = 0
+    """Beyond the paper, 0 (off) by default: the deterministic policy (every evaluation, the
+    run's checkpoints as drivers, exported agent files, ``drive``) is an exponential moving
+    average of the actor's weights, moved 1/N of the way to the actor after each update, so
+    it averages the last ~N updates (Polyak-Ruppert averaging; Nikishin et al. 2018,
+    "Improving stability in deep reinforcement learning with weight averaging"). Training
+    (exploration, the critic's and actor's updates) uses the actor as before: a run with it
+    trains bitwise as the same run without it and differs only in what is evaluated. Why:
+    the beyond runs' actors drive, then forget, between evaluations 30,000 updates apart."""
 
     _added_fields = frozenset({"twin_critics", "policy_delay", "target_noise",
                                "target_noise_clip", "preact_penalty", "n_step",
-                               "inverting_gradients", "lr_decay_to"})
+                               "inverting_gradients", "lr_decay_to", "actor_average_updates"})
 
     @property
     def td3(self) -> bool:

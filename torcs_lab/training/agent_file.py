@@ -91,7 +91,7 @@ def export_agent(checkpoint: Path, config: RunConfig, out: Path, source: str) ->
     meta = AgentMeta.of_run(config, source)
     state = {"format": AGENT_FORMAT, "version": AGENT_VERSION,
              "actor_spec": json.dumps(_actor_spec(agent)), "meta": json.dumps(asdict(meta)),
-             "actor": {k: v.detach().clone() for k, v in agent.actor.state_dict().items()}}
+             "actor": {k: v.detach().clone() for k, v in agent.policy.state_dict().items()}}
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp")
@@ -134,7 +134,8 @@ def load_driver(path: Path, config: RunConfig | None = None) -> Driver:
                 "hidden": cfg["actor_hidden"], "activation": cfg["activation"],
                 "norm": cfg["norm"], "final_init": cfg["final_init"]}
         meta = AgentMeta.of_run(config, str(path))
-        weights = st["actor"]
+        # the deterministic policy (DDPGAgent.policy): the actor's weight average if it kept one
+        weights = st.get("actor_average") or st["actor"]
     else:
         raise AgentFileError(f"agent file {path}: not a torcs-lab agent file")
     actor = Actor(spec["obs_dim"], spec["kinds"], spec["low"], spec["high"], spec["hidden"],
