@@ -179,6 +179,14 @@ for spec in run142:random-start-gamma-98-s1 run143:random-start-gamma-98-s2; do
   torcs-lab export-agent "${spec%%:*}" --checkpoint eval-best --db "$DB" \
     -o "results/beyond/${spec##*:}.agent.pt"
 done
+# the actor's weight average as the evaluated policy (runs 147-149; their training is
+# gamma-98's runs 141-143, bitwise)
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-98-average \
+  --seeds 0,1,2 --workers 3 --db "$DB"
+for pick in final train-best; do
+  torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start-gamma-98-average \
+    -v unscaled-5step-invert-random-start-gamma-98 --seeds 0,1,2 --pick "$pick" --db "$DB"
+done
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
