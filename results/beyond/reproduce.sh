@@ -187,6 +187,19 @@ for pick in final train-best; do
   torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start-gamma-98-average \
     -v unscaled-5step-invert-random-start-gamma-98 --seeds 0,1,2 --pick "$pick" --db "$DB"
 done
+# 2026-12-22 (AMD EPYC Zen 3): twin critics on the gamma 0.98 base (runs 150-152, 155-156),
+# beside gamma 0.98's seeds 3-4 on the same machine (runs 153-154), five at a time
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-98-twin-critics \
+  --seeds 0,1,2 --workers 3 --db "$DB"
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-98 --seeds 3,4 \
+  --workers 2 --db "$DB"
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-98-twin-critics \
+  --seeds 3,4 --workers 2 --db "$DB"
+for pick in final train-best; do
+  torcs-lab scorecard beyond --steps 300000 \
+    -v unscaled-5step-invert-random-start-gamma-98-twin-critics \
+    -v unscaled-5step-invert-random-start-gamma-98 --seeds 0,1,2,3,4 --pick "$pick" --db "$DB"
+done
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
