@@ -200,6 +200,12 @@ for pick in final train-best; do
     -v unscaled-5step-invert-random-start-gamma-98-twin-critics \
     -v unscaled-5step-invert-random-start-gamma-98 --seeds 0,1,2,3,4 --pick "$pick" --db "$DB"
 done
+# twin critics' seed 0, picked on the training tracks (180,117 steps): the agent file, and
+# its drive on the 11 road tracks no config names
+torcs-lab export-agent run150 --checkpoint eval-best --db "$DB" \
+  -o results/beyond/random-start-gamma-98-twin-s0.agent.pt
+torcs-lab drive --agent results/beyond/random-start-gamma-98-twin-s0.agent.pt --track "$UNNAMED" \
+  --json --db "$DB" > results/beyond/random-start-gamma-98-twin-s0-unnamed-road-tracks.jsonl
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
