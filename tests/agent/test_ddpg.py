@@ -520,6 +520,15 @@ def test_an_actor_average_is_saved_and_loaded(tmp_path: Path) -> None:
         assert torch.equal(p, q)
     obs = np.ones(OBS, np.float32)
     assert np.array_equal(agent.act(obs, explore=False), loaded.act(obs, explore=False))
+    # a state without an average (an agent without the option) starts the average at its actor
+    plain = make_agent(small_config())
+    run(plain, StandInEnv(0), 80)
+    averaged = make_agent(small_config(actor_average_updates=5))
+    averaged.load_state_dict(plain.state_dict())
+    assert averaged.actor_average is not None
+    for p, q in zip(plain.actor.parameters(), averaged.actor_average.parameters(), strict=True):
+        assert torch.equal(p, q)
+    assert np.array_equal(plain.act(obs, explore=False), averaged.act(obs, explore=False))
     # the default config leaves the option out of the run's identity (old hashes hold)
     assert "actor_average_updates" not in AgentConfig().identity()
     assert AgentConfig(actor_average_updates=5).identity()["actor_average_updates"] == 5

@@ -678,8 +678,10 @@ class DDPGAgent:
         """Restore from ``state_dict`` output (networks must have the same shapes)."""
         self.settle()
         self.actor.load_state_dict(st["actor"])
-        if self.actor_average is not None:  # a file without one does not fit: KeyError
-            self.actor_average.load_state_dict(st["actor_average"])
+        if self.actor_average is not None:
+            # a state from an agent without the option: the average starts at its actor, as
+            # a new agent's starts at its initial actor
+            self.actor_average.load_state_dict(st.get("actor_average") or st["actor"])
         self.critic.load_state_dict(st["critic"])
         self.actor_target.load_state_dict(st["actor_target"])
         self.critic_target.load_state_dict(st["critic_target"])
