@@ -299,6 +299,12 @@ class DDPGAgent:
         agent files hold; the actor, or its weight average (``actor_average_updates``)."""
         return self.actor_average if self.actor_average is not None else self.actor
 
+    @staticmethod
+    def policy_state(st: dict[str, Any]) -> dict[str, torch.Tensor]:
+        """The weights of ``policy`` in a ``state_dict`` output (a checkpoint): the actor's
+        weight average where the agent kept one, else the actor."""
+        return st.get("actor_average") or st["actor"]
+
     def set_lr_scale(self, scale: float) -> None:
         """Run the following updates at ``scale`` times the configured learning rates
         (``actor_lr``, ``critic_lr``; TD3's second critic too), on every update
@@ -681,7 +687,7 @@ class DDPGAgent:
         if self.actor_average is not None:
             # a state from an agent without the option: the average starts at its actor, as
             # a new agent's starts at its initial actor
-            self.actor_average.load_state_dict(st.get("actor_average") or st["actor"])
+            self.actor_average.load_state_dict(self.policy_state(st))
         self.critic.load_state_dict(st["critic"])
         self.actor_target.load_state_dict(st["actor_target"])
         self.critic_target.load_state_dict(st["critic_target"])

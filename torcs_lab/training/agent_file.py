@@ -105,6 +105,7 @@ def load_driver(path: Path, config: RunConfig | None = None) -> Driver:
     ``config`` (which says how it observes)."""
     import torch
 
+    from torcs_lab.agent import DDPGAgent
     from torcs_lab.agent.networks import Actor
 
     path = Path(path)
@@ -134,8 +135,7 @@ def load_driver(path: Path, config: RunConfig | None = None) -> Driver:
                 "hidden": cfg["actor_hidden"], "activation": cfg["activation"],
                 "norm": cfg["norm"], "final_init": cfg["final_init"]}
         meta = AgentMeta.of_run(config, str(path))
-        # the deterministic policy (DDPGAgent.policy): the actor's weight average if it kept one
-        weights = st.get("actor_average") or st["actor"]
+        weights = DDPGAgent.policy_state(st)
     else:
         raise AgentFileError(f"agent file {path}: not a torcs-lab agent file")
     actor = Actor(spec["obs_dim"], spec["kinds"], spec["low"], spec["high"], spec["hidden"],
