@@ -22,11 +22,11 @@ def _load(path: Path) -> dict | None:
 
 
 def main(folder: Path) -> int:
-    cpu = next((line.split(":", 1)[1].strip() for line in (folder / "lscpu.txt").read_text()
-                .splitlines() if line.startswith(("Model name", "CPU family", "Model:"))), "?")
-    family = [line.split(":", 1)[1].strip() for line in (folder / "lscpu.txt").read_text()
-              .splitlines() if line.startswith(("CPU family", "Model:"))]
-    print(f"{folder}: {cpu}, family/model {'/'.join(family)}")
+    lscpu = dict(line.split(":", 1) for line in (folder / "lscpu.txt").read_text().splitlines()
+                 if ":" in line)
+    field = {key.strip(): value.strip() for key, value in lscpu.items()}.get
+    print(f"{folder}: {field('Model name', '?')}, family/model "
+          f"{field('CPU family', '?')}/{field('Model', '?')}")
 
     print("\nbench update (batch 32): call, ms/update, floor ms (gemm + adam + target), "
           "overhead_vs_floor (medians | paired median), ours/SB3 (medians | paired median)")
