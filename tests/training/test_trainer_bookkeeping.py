@@ -83,13 +83,15 @@ LR_DECAY_AGENT = {"warmup_steps": 50, "buffer_size": 2000, "actor_hidden": [32, 
 
 
 @pytest.mark.parametrize("agent", ["ddpg", "td3", "noisy-sensors", "lr-decay", "mirrored",
-                                   "random-start"])
+                                   "random-start", "critic-norm"])
 def test_stop_then_resume_continues_identically(tmp_path: Path, agent: str) -> None:
     cfg = {"ddpg": _config, "td3": lambda: _config(agent=TD3_AGENT),
            "noisy-sensors": lambda: _config(observation_noise=0.05),
            "lr-decay": lambda: _config(steps=2500, agent=LR_DECAY_AGENT),
            "mirrored": lambda: _config(mirror_replay=True),
-           "random-start": lambda: _config(random_start=0.5)}[agent]()
+           "random-start": lambda: _config(random_start=0.5),
+           "critic-norm": lambda: _config(agent={**LR_DECAY_AGENT, "lr_decay_to": 1.0,
+                                                 "critic_norm": "layer"})}[agent]()
     whole = LocalRunContext(checkpoint_dir=tmp_path / "whole")
     _trainer().train(cfg, whole)
 

@@ -125,11 +125,12 @@ class DDPGAgent:
             raise ValueError(f"update_impl = {update_impl!r}; allowed: {', '.join(UPDATE_IMPLS)}")
         # "native" / "python" pick the fused update's backend; both are "fused" in checkpoints
         backend = update_impl if update_impl in ("native", "python") else "auto"
-        # TD3's options exist in the autograd update only: they override any requested one
+        # TD3's options and a normalised critic exist in the autograd update only: they
+        # override any requested one
         # (and so do clipped outputs beside squashed ones: the fused update does one kind)
         mixed = "clip" in kinds and any(k != "clip" for k in kinds)
         self.update_impl = "autograd" if cfg.norm == "batch" or update_impl == "autograd" \
-            or cfg.td3 or mixed else "fused"
+            or cfg.td3 or cfg.critic_norm != "none" or mixed else "fused"
         # the TD target's discount of Q(s'): s' is n_step steps on
         self.bootstrap_gamma = float(cfg.gamma) ** int(cfg.n_step)
         # this episode's last n_step (obs, action, reward) not yet stored (n_step > 1)
@@ -146,14 +147,14 @@ class DDPGAgent:
                                self.action_high.tolist(), cfg.actor_hidden, cfg.activation,
                                cfg.norm, cfg.final_init)
             self.critic = Critic(self.obs_dim, self.action_dim, cfg.critic_hidden,
-                                 cfg.activation, cfg.final_init)
+                                 cfg.activation, cfg.final_init, cfg.critic_norm)
             # TD3's second critic, drawn after the first: the actor and critic 1 start as
             # in a DDPG agent of the same seed, and the twins start apart (their errors
             # must differ for the minimum of the two to help)
             self.critic2: Critic | None = None
             if cfg.twin_critics:
                 self.critic2 = Critic(self.obs_dim, self.action_dim, cfg.critic_hidden,
-                                      cfg.activation, cfg.final_init)
+                                      cfg.activation, cfg.final_init, cfg.critic_norm)
         self.actor_target = copy.deepcopy(self.actor)
         self.critic_target = copy.deepcopy(self.critic)
         self.critic2_target = copy.deepcopy(self.critic2)  # None without twin critics
@@ -259,11 +260,13 @@ class DDPGAgent:
     @property
     def update_backend(self) -> str:
         """What runs ``update()``: ``native`` (the C++ extension), ``python`` (the fused update
-        in torch ops), ``autograd``, or ``autograd (td3 options)`` (whatever was asked for:
-        the fused updates are DDPG only)."""
+        in torch ops), ``autograd``, or ``autograd (td3 options)`` / ``autograd (critic
+        norm)`` (whatever was asked for: the fused updates are the paper's DDPG only)."""
         if self._fused is not None:
             return self._fused.backend
-        return "autograd (td3 options)" if self.config.td3 else "autograd"
+        if self.config.td3:
+            return "autograd (td3 options)"
+        return "autograd (critic norm)" if self.config.critic_norm != "none" else "autograd"
 
     # ------------------------------------------------------------------ acting
 

@@ -3,7 +3,8 @@
 Actor: state -> Linear 300 -> norm -> act -> Linear 400 -> norm -> act -> Linear n_actions,
 each output squashed into its action bounds (TORCS: steer tanh, accel/brake sigmoid), or
 clipped into them with inverting gradients (``clip``, Hausknecht & Stone 2016).
-Critic: state -> Linear 300 -> act; [h, action] -> Linear 600 -> act -> Linear 1 (one Q value).
+Critic: state -> Linear 300 -> act; [h, action] -> Linear 600 -> act -> Linear 1 (one Q value),
+optionally with a LayerNorm before each hidden activation (``critic_norm``; beyond the paper).
 
 Hidden layers keep PyTorch's default Linear init, which is uniform in +-1/sqrt(fan_in) for
 weights and biases as in Lillicrap et al. (2015); with SELU they get LeCun-normal weights and
@@ -150,25 +151,38 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """Q(s, a) -> one value; the action joins at the second hidden layer (paper Figure 2)."""
+    """Q(s, a) -> one value; the action joins at the second hidden layer (paper Figure 2).
+
+    ``norm``: ``none`` (the paper's critic) or ``layer``, a LayerNorm after each hidden
+    Linear, before its activation (``AgentConfig.critic_norm``)."""
 
     def __init__(self, obs_dim: int, action_dim: int, hidden: Sequence[int] = (300, 600),
-                 activation: str = "relu", final_init: float = 3e-3) -> None:
+                 activation: str = "relu", final_init: float = 3e-3,
+                 norm: str = "none") -> None:
         super().__init__()
         if len(hidden) < 2:
             raise ValueError(f"critic_hidden = {list(hidden)}: needs at least two widths")
+        if norm not in ("none", "layer"):
+            raise ValueError(f"critic_norm {norm!r}; allowed: none, layer")
         self.l1 = nn.Linear(obs_dim, hidden[0])
         self.l2 = nn.Linear(hidden[0] + action_dim, hidden[1])
-        rest: list[nn.Module] = [_activation(activation)]
+
+        def normed(width: int) -> list[nn.Module]:
+            n = _norm(norm, width)
+            return [n, _activation(activation)] if n is not None else [_activation(activation)]
+
+        rest: list[nn.Module] = normed(hidden[1])
         d = hidden[1]
         for h in hidden[2:]:
             lin = nn.Linear(d, h)
             _init_hidden(lin, activation)
-            rest += [lin, _activation(activation)]
+            rest += [lin, *normed(h)]
             d = h
         for lin in (self.l1, self.l2):
             _init_hidden(lin, activation)
-        self.act1 = _activation(activation)
+        # one module (the state dict of the paper's critic keeps its keys: act1 has none)
+        self.act1 = nn.Sequential(*normed(hidden[0])) if norm != "none" \
+            else _activation(activation)
         self.rest = nn.Sequential(*rest)
         self.out = nn.Linear(d, 1)
         _init_final(self.out, final_init)

@@ -282,8 +282,9 @@ class AgentConfig(_Strict):
     ``critic_hidden``: the critic's hidden widths; the actions join at the second layer
     (paper: 300, 600), so at least two are needed. ``activation``: hidden activation of both
     networks. ``norm``: normalisation of the actor's hidden layers (``layer``, ``batch``,
-    ``none``; the critic follows the paper and has none). ``final_init``: output layers are
-    initialised uniform in +-final_init. ``weight_decay``: L2 on the critic (Adam).
+    ``none``; the critic follows the paper and has none unless ``critic_norm``).
+    ``final_init``: output layers are initialised uniform in +-final_init.
+    ``weight_decay``: L2 on the critic (Adam).
     ``warmup_steps``: env steps collected before the first gradient update.
     ``gamma``: the discount per decision, so its horizon, ~1 / (1 - gamma) decisions, is a
     time only together with the control rate: the paper's 0.99 at 50 Hz looks ~2 s ahead,
@@ -373,9 +374,19 @@ class AgentConfig(_Strict):
     trains bitwise as the same run without it and differs only in what is evaluated. Why:
     the beyond runs' actors drive, then forget, between evaluations 30,000 updates apart."""
 
+    critic_norm: Literal["none", "layer"] = "none"
+    """Beyond the paper, ``none`` by default: ``layer`` puts a LayerNorm after each of the
+    critic's hidden Linear layers, before the activation (runs on the autograd update). The
+    features that reach Q's output layer then have a fixed norm, so Q is bounded by that
+    layer's weights and cannot grow without limit for states and actions the replay does not
+    hold (Ball et al. 2023, "Efficient online reinforcement learning with offline data";
+    Nauman et al. 2024 on overestimation and plasticity). Why: the beyond runs' actors speed
+    up until they leave the road, as if the critic valued speeds it has not seen crash."""
+
     _added_fields = frozenset({"twin_critics", "policy_delay", "target_noise",
                                "target_noise_clip", "preact_penalty", "n_step",
-                               "inverting_gradients", "lr_decay_to", "actor_average_updates"})
+                               "inverting_gradients", "lr_decay_to", "actor_average_updates",
+                               "critic_norm"})
 
     @property
     def td3(self) -> bool:
