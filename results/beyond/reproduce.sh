@@ -206,6 +206,13 @@ torcs-lab export-agent run150 --checkpoint eval-best --db "$DB" \
   -o results/beyond/random-start-gamma-98-twin-s0.agent.pt
 torcs-lab drive --agent results/beyond/random-start-gamma-98-twin-s0.agent.pt --track "$UNNAMED" \
   --json --db "$DB" > results/beyond/random-start-gamma-98-twin-s0-unnamed-road-tracks.jsonl
+# 2026-12-22 (AMD EPYC Zen 1): random starts at discount 0.985 (runs 157-159), three at a time
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985 --seeds 0,1,2 \
+  --workers 3 --db "$DB"
+for pick in final train-best; do
+  torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start-gamma-985 \
+    --seeds 0,1,2 --pick "$pick" --db "$DB"
+done
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
