@@ -161,3 +161,41 @@ def test_steps_keeps_the_runs_of_one_budget(tmp_path: Path) -> None:
     assert res.exit_code == 2
     assert "no finished run of beyond has a budget of 1,234 steps" in res.output
     assert "150,000" in res.output and "300,000" in res.output
+
+
+def test_train_fastest_picks_the_fastest_mark_that_drives(tmp_path: Path) -> None:
+    """Runs 157-159 (gamma 0.985): train-best picks seeds 0 and 2 at ~30,000 steps, slow
+    drivers of 4-5 training tracks; train-fastest takes, of the marks lapping >= 3 of 5
+    training tracks, the one with the fastest median lap over the robots' there."""
+    from torcs_lab import db as tdb
+    from torcs_lab.db.results import best_baseline_lap
+
+    shutil.copy(PAPER.parents[1] / "beyond" / "torcs-lab.db", tmp_path / "beyond.db")
+    db = f"sqlite:///{tmp_path / 'beyond.db'}"
+    variant = "unscaled-5step-invert-random-start-gamma-985"
+    args = ["scorecard", "beyond", "--json", "-v", variant, "--steps", "300000", "--db", db]
+    best = json.loads(CliRunner().invoke(app, [*args, "--pick", "train-best"]).output)[0]
+    res = CliRunner().invoke(app, [*args, "--pick", "train-fastest"])
+    assert res.exit_code == 0, res.output
+    (row,) = json.loads(res.output)
+    engine = tdb.open_engine(db)
+    for seed, other in zip(row["runs"], best["runs"], strict=True):
+        info = tdb.get_run(engine, seed["run"])
+        ev = tdb.evaluations_frame(engine, [info.id])
+        train = ev[ev["step"].notna() & ev.track.isin(info.config.tracks)]
+        medians = {}
+        for st, g in train.groupby("step"):
+            ratios = [min(t) / best_baseline_lap(engine, tr, info.config.car)[1]
+                      for tr, t in zip(g["track"], g["lap_times_s"], strict=True) if t]
+            if (g["laps"] >= 1).sum() >= 3 and ratios:
+                medians[int(st)] = sorted(ratios)[len(ratios) // 2] if len(ratios) % 2 \
+                    else sum(sorted(ratios)[len(ratios) // 2 - 1:len(ratios) // 2 + 1]) / 2
+        assert medians, seed["run"]
+        assert seed["picked_step"] == min(medians, key=lambda s: (medians[s], -s))
+        assert seed["drives"]
+        assert medians[seed["picked_step"]] <= min(medians.get(other["picked_step"], 99), 99)
+    assert row["drivers"] == 3
+    assert row["lap_ratio"] < best["lap_ratio"]  # faster than the early, slow picks
+    md = CliRunner().invoke(app, ["scorecard", "beyond", "-v", variant, "--steps", "300000",
+                                  "--pick", "train-fastest", "--db", db])
+    assert md.exit_code == 0 and "agent at step, per seed" in md.output

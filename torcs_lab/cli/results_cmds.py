@@ -434,10 +434,12 @@ def scorecard_cmd(
         ..., metavar="EXPERIMENT...", help="Experiments whose variants make the rows."),
     as_json: bool = typer.Option(False, "--json", help="The rows as JSON instead of Markdown."),
     pick: str = typer.Option(
-        "final", "--pick", metavar="final|train-best",
-        help="Which agent of each seed: the final one, or the one at the evaluation mark "
-        "that drove the training tracks best (the eval-best checkpoint; chosen without "
-        "looking at the held-out tracks)."),
+        "final", "--pick", metavar="final|train-best|train-fastest",
+        help="Which agent of each seed: the final one; train-best, the one at the "
+        "evaluation mark that drove the training tracks best (the eval-best checkpoint); "
+        "or train-fastest, of the marks whose agent laps at least 60 % of the training "
+        "tracks, the one with the fastest median lap there. Both picks are chosen without "
+        "looking at the held-out tracks."),
     variants: list[str] = typer.Option(
         None, "--variant", "-v", metavar="VARIANT",
         help="Only this variant's rows (repeat for several; in the order given), e.g. a "

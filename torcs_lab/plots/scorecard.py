@@ -20,9 +20,15 @@ A variant whose runs have different step budgets gets one row per budget (its la
 ending in the budget), so that seeds are only ever summed at the same budget.
 
 Which agent of a seed is scored (``pick``): ``final``, the policy at the end of the run;
-or ``train-best``, the policy at the evaluation mark that drove the *training* tracks best
+``train-best``, the policy at the evaluation mark that drove the *training* tracks best
 (``torcs_lab.common.summaries.evaluation_score``: tracks lapped, then mean distance; the
-first such mark), which the trainer keeps as the ``eval-best`` checkpoint. DDPG's policy
+first such mark), which the trainer keeps as the ``eval-best`` checkpoint; or
+``train-fastest``, the fastest driver: of the marks whose agent drives (laps at least
+``DRIVES_SHARE`` of the training tracks), the one with the lowest median lap time over the
+robots' on the training tracks (the last such mark on a tie; no mark drives: the
+``train-best`` one). ``train-best`` prefers the first mark that laps the most tracks, which
+is often an early, slow driver (3.6x the robots' laps at 30,000 steps in runs 157-159);
+``train-fastest`` trades tracks lapped above the drive line for lap time. DDPG's policy
 gets better and worse again during a run; picking by the training tracks is model
 selection that never looks at the held-out tracks, so their numbers stay a test.
 """
@@ -31,9 +37,9 @@ from __future__ import annotations
 
 import math
 import statistics
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Literal, get_args
+from typing import Any, Literal, get_args
 
 from sqlalchemy import Engine
 
@@ -42,7 +48,7 @@ from torcs_lab.db import evaluations_frame, list_runs
 from torcs_lab.db.results import best_baseline_lap
 
 DRIVES_SHARE = 0.6  # 3 of 5 training tracks: the recipe's goal in issue #12
-Pick = Literal["final", "train-best"]
+Pick = Literal["final", "train-best", "train-fastest"]
 PICKS: tuple[str, ...] = get_args(Pick)
 
 
@@ -92,17 +98,36 @@ class VariantScore:
         return statistics.median(steps) if steps else None
 
 
-def _picked_step(v: object, train: set[str], pick: str) -> object:
-    """The evaluation mark scored for one run's evaluations ``v`` (pandas)."""
-    steps = sorted(v["step"].unique())  # type: ignore[attr-defined]
+def _lap_ratios(at: Any, car: str, ref_lap: Callable[[str, str], float | None]) -> list[float]:
+    """Each evaluated track's best lap over the best built-in robot's lap there (a track
+    without a lap or without a baseline gives none)."""
+    ratios = []
+    for track, times in zip(at["track"], at["lap_times_s"], strict=True):
+        ref = ref_lap(track, car) if times else None
+        if ref:
+            ratios.append(float(min(times)) / ref)
+    return ratios
+
+
+def _picked_step(v: Any, train: set[str], pick: str, car: str = "",
+                 ref_lap: Callable[[str, str], float | None] | None = None) -> Any:
+    """The evaluation mark scored for one run's evaluations ``v`` (pandas); ``ref_lap``
+    (track, car -> the robots' best lap) is read by ``train-fastest`` only."""
+    steps = sorted(v["step"].unique())
     if pick == "final" or not steps:
         return steps[-1] if steps else None
     scored = []
+    fastest = []
     for step in steps:
-        at = v[(v["step"] == step) & v.track.isin(train)]  # type: ignore[index,attr-defined]
+        at = v[(v["step"] == step) & v.track.isin(train)]
         if len(at):
-            scored.append((evaluation_score(list(at["laps"]),
-                                            list(at["distance_before_offroad_m"])), -step))
+            score = evaluation_score(list(at["laps"]), list(at["distance_before_offroad_m"]))
+            scored.append((score, -step))
+            ratios = _lap_ratios(at, car, ref_lap) if ref_lap is not None else []
+            if score[0] >= math.ceil(DRIVES_SHARE * len(train)) and ratios:
+                fastest.append((statistics.median(ratios), -step))
+    if pick == "train-fastest" and fastest:
+        return -min(fastest)[1]
     return -max(scored)[1] if scored else steps[-1]
 
 
@@ -147,6 +172,13 @@ def scorecard(engine: Engine, experiments: Sequence[str],
     ev = evaluations_frame(engine, [r.id for r in runs])
     ev = ev[ev["step"].notna()]
     best: dict[tuple[str, str], float | None] = {}
+
+    def ref_lap(track: str, car: str) -> float | None:
+        if (track, car) not in best:
+            found = best_baseline_lap(engine, track, car)
+            best[(track, car)] = found[1] if found else None
+        return best[(track, car)]
+
     rows: dict[tuple[str, str, int], VariantScore] = {}
     # a variant run at several step budgets gets a row per budget, its label saying which
     budgets: dict[tuple[str, str], set[int]] = {}
@@ -162,18 +194,9 @@ def scorecard(engine: Engine, experiments: Sequence[str],
         cfg = r.config
         held, train = set(cfg.eval_tracks), set(cfg.tracks)
         v = ev[ev.run_id == r.id]
-        step = _picked_step(v, train, pick)
+        step = _picked_step(v, train, pick, cfg.car, ref_lap)
         last = v[v["step"] == step] if len(v) else v
-        ratios = []
-        for track, times in zip(last["track"], last["lap_times_s"], strict=True):
-            if not times:
-                continue
-            if (track, cfg.car) not in best:
-                found = best_baseline_lap(engine, track, cfg.car)
-                best[(track, cfg.car)] = found[1] if found else None
-            ref = best[(track, cfg.car)]
-            if ref:
-                ratios.append(float(min(times)) / ref)
+        ratios = _lap_ratios(last, cfg.car, ref_lap)
         lapped_held = v[v.track.isin(held) & (v["laps"] >= 1)]
         row.seeds.append(SeedScore(
             run=r.name, seed=r.seed, steps=r.steps_done,
@@ -199,8 +222,8 @@ def _per_seed(values: Sequence[object]) -> str:
 
 def scorecard_markdown(rows: Sequence[VariantScore], pick: Pick = "final") -> str:
     """The table for results/README.md: one row per variant, per-seed values listed (with
-    ``train-best``, also the step of each seed's scored agent)."""
-    picked = pick == "train-best"
+    a picked agent, also the step of each seed's scored agent)."""
+    picked = pick != "final"
     lines = ["| variant | seeds | seeds that drive (>= 60 % of training tracks lapped) "
              "| training tracks lapped, per seed | held-out tracks lapped, per seed "
              "| median lap time / best built-in | steps to the first held-out lap, per seed "
