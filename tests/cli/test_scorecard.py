@@ -199,3 +199,17 @@ def test_train_fastest_picks_the_fastest_mark_that_drives(tmp_path: Path) -> Non
     md = CliRunner().invoke(app, ["scorecard", "beyond", "-v", variant, "--steps", "300000",
                                   "--pick", "train-fastest", "--db", db])
     assert md.exit_code == 0 and "agent at step, per seed" in md.output
+
+
+def test_reading_a_committed_database_leaves_its_bytes_as_they_are(tmp_path: Path) -> None:
+    """A writable connection would switch the file to WAL: a committed results database
+    would show as modified after a scorecard."""
+    import hashlib
+
+    shutil.copy(PAPER, tmp_path / "paper.db")
+    before = hashlib.sha256((tmp_path / "paper.db").read_bytes()).hexdigest()
+    res = CliRunner().invoke(app, ["scorecard", "single-vs-multi-track",
+                                   "--db", f"sqlite:///{tmp_path / 'paper.db'}"])
+    assert res.exit_code == 0, res.output
+    assert hashlib.sha256((tmp_path / "paper.db").read_bytes()).hexdigest() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["paper.db"]  # no -wal, no -shm

@@ -240,6 +240,17 @@ def _check_sqlite(url: str, path: Path, *, create: bool) -> tuple[bool, bool]:
     return not writable, False
 
 
+def _at_head_readonly(url: str) -> bool:
+    """Whether the SQLite file at ``url``, opened read-only, is at the migrations' head."""
+    probe = make_engine(url, readonly=True)
+    try:
+        return current_revisions(probe) == head_revisions()
+    except Exception:  # noqa: BLE001 - not a database, locked...: the writable path says why
+        return False
+    finally:
+        probe.dispose()
+
+
 def _create_pg_database(u: URL) -> bool:
     """CREATE DATABASE for a URL whose database is missing on a reachable server; True when
     this call created it (False: another process did meanwhile)."""
@@ -280,6 +291,11 @@ def open_engine(
     readonly, created = False, False
     if path is not None:
         readonly, created = _check_sqlite(raw, path, create=create)
+        if not create and not readonly and migrate and _at_head_readonly(raw):
+            # a reading command on a migrated file opens it read-only: a writable
+            # connection would switch the file to WAL, changing a committed database's
+            # bytes (results/*/torcs-lab.db) by reading it
+            readonly = True
         if created:
             try:
                 path.parent.mkdir(parents=True, exist_ok=True)
