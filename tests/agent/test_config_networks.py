@@ -240,3 +240,72 @@ def test_n_step_steering_limit_and_inverting_gradients_at_their_defaults_keep_th
     for bad in ({"full_lock_kmh": 0}, {"agent": {"n_step": 0}}):
         with pytest.raises(ValueError):
             RunConfig.model_validate(bad)
+
+
+def test_limited_accel_cuts_the_throttle_at_and_above_the_limit() -> None:
+    from torcs_lab.common.control import limited_accel
+
+    assert limited_accel(0.8, 250.0, None) == 0.8  # no limit: the paper's car
+    assert limited_accel(0.8, 79.9, 80.0) == 0.8 and limited_accel(0.0, 10.0, 80.0) == 0.0
+    assert limited_accel(0.8, 80.0, 80.0) == 0.0 and limited_accel(1.0, 130.0, 80.0) == 0.0
+    assert limited_accel(0.5, -30.0, 20.0) == 0.5  # the forward speed: reversing is below it
+
+
+def test_speed_limit_is_a_positive_number_or_schedule() -> None:
+    from torcs_lab.common.config import LinearSchedule, StepwiseSchedule
+
+    assert RunConfig().speed_limit_kmh is None and RunConfig().speed_limit_at(5, 10**6) is None
+    assert RunConfig().final_speed_limit() is None
+    const = RunConfig(speed_limit_kmh=100)
+    assert const.speed_limit_kmh == 100.0 and const.speed_limit_at(0, 0) == 100.0
+    assert const.final_speed_limit() == 100.0
+    marks = [[0, 80.0], [60_000, 100.0], [90_000, 120.0]]
+    steps = RunConfig(steps=300_000, speed_limit_kmh={"kind": "stepwise", "per": "step",
+                                                      "steps": marks})
+    assert isinstance(steps.speed_limit_kmh, StepwiseSchedule)
+    # per step: the episode number does not matter, the step where it starts does
+    assert [steps.speed_limit_at(7, s) for s in (0, 59_999, 60_000, 89_999, 90_000, 10**6)] == \
+        [80.0, 80.0, 100.0, 100.0, 120.0, 120.0]
+    assert steps.final_speed_limit() == 120.0
+    linear = RunConfig(speed_limit_kmh={"kind": "linear", "start": 60.0, "end": 160.0,
+                                        "episodes": 100})
+    assert isinstance(linear.speed_limit_kmh, LinearSchedule)
+    assert linear.speed_limit_at(50, 0) == pytest.approx(110.0)
+    assert linear.final_speed_limit() == 160.0
+    for bad, where in ((0, "speed_limit_kmh = 0.0"), (-20.0, "speed_limit_kmh = -20.0"),
+                       (float("nan"), "speed_limit_kmh = nan"),
+                       ({"kind": "linear", "start": 80.0, "end": 0.0, "episodes": 10},
+                        "speed_limit_kmh end = 0.0"),
+                       ({"kind": "stepwise", "steps": [[0, 80.0], [10, -5.0]]},
+                        r"speed_limit_kmh steps\[1\] \(at 10\) = -5.0")):
+        with pytest.raises(pydantic.ValidationError, match=where) as e:
+            RunConfig(speed_limit_kmh=bad)
+        assert [err["loc"][0] for err in e.value.errors()] == ["speed_limit_kmh"]
+
+
+@pytest.mark.parametrize("data,digest", HASHES_BEFORE_TD3)
+def test_speed_limit_at_its_default_keeps_the_config_hash(data: dict, digest: str) -> None:
+    c = RunConfig.model_validate(data)
+    assert "speed_limit_kmh" not in c.to_json() and "speed_limit_kmh" in c.model_dump()
+    assert RunConfig.model_validate({**data, "speed_limit_kmh": None}).config_hash() == digest
+    for limit in (120.0, {"kind": "stepwise", "per": "step", "steps": [[0, 80.0], [100, 90.0]]}):
+        assert RunConfig.model_validate({**data, "speed_limit_kmh": limit}).config_hash() != \
+            digest
+
+
+def test_a_speed_limit_from_an_experiments_file(tmp_path: Path) -> None:
+    p = tmp_path / "exp.toml"
+    p.write_text("""
+[experiments.limit]
+steps = 1000
+speed_limit_kmh = { kind = "stepwise", per = "step", steps = [[0, 80.0], [500, 100.0]] }
+""")
+    (run,) = load_experiments(p, check_tracks=False).get("limit").runs()
+    assert [run.config.speed_limit_at(0, s) for s in (0, 499, 500)] == [80.0, 80.0, 100.0]
+    p.write_text("""
+[experiments.limit]
+steps = 1000
+speed_limit_kmh = 0.0
+""")
+    with pytest.raises(ConfigError, match="speed_limit_kmh"):
+        load_experiments(p, check_tracks=False)

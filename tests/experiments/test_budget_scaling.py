@@ -45,6 +45,20 @@ def test_reward_schedules_scale_their_episodes() -> None:
     assert cfg.scaled_to(cfg.steps) is cfg
 
 
+def test_a_speed_limit_schedule_scales_like_the_reward_schedules() -> None:
+    cfg = RunConfig(steps=300_000, speed_limit_kmh={
+        "kind": "stepwise", "per": "step", "steps": [[0, 80.0], [60_000, 100.0], [210_000, 200.0]]})
+    small = cfg.scaled_to(30_000)
+    assert small.speed_limit_kmh == StepwiseSchedule(
+        kind="stepwise", per="step", steps=[(0, 80.0), (6_000, 100.0), (21_000, 200.0)])
+    linear = RunConfig(speed_limit_kmh={"kind": "linear", "start": 60.0, "end": 160.0,
+                                        "episodes": 1000}).scaled_to(150_000)
+    assert linear.speed_limit_kmh == LinearSchedule(kind="linear", start=60.0, end=160.0,
+                                                    episodes=30)
+    for limit in (None, 120.0):  # a number or no limit: as it is
+        assert RunConfig(speed_limit_kmh=limit).scaled_to(150_000).speed_limit_kmh == limit
+
+
 def test_steps_override_scales_and_notes_it() -> None:
     exps = load_experiments(REPO / "experiments.toml", check_tracks=False)
     (run,) = exps.get("growing-episode").runs(variants=["growing"], seeds=[0], steps=150_000)

@@ -383,6 +383,53 @@ def test_full_lock_kmh_is_the_steer_scaled_by_the_speed() -> None:
     assert abs(got[129][1] - got[99][1]) > 0  # and it steered
 
 
+def test_speed_limit_kmh_cuts_the_throttle_at_the_speed() -> None:
+    """A limited env driving accel a is an unlimited one driving limited_accel(a, speed,
+    limit), the speed read off the observation the action answers, with either pedal
+    layout; the brake and the steer are the agent's; the limit may change between episodes."""
+    from torcs_lab.common.control import limited_accel, split_pedal
+
+    plan = [[0.0, 1.0]] * 200 + [[0.0, -1.0]] * 20 + [[0.05, 0.6]] * 30
+    limited, plain = TorcsEnv("g-track-1", pedals="one", speed_limit_kmh=40.0), \
+        TorcsEnv("g-track-1")
+    try:
+        assert limited.speed_limit_kmh == 40.0 and plain.speed_limit_kmh is None
+        got, want = [], []
+        for env in (limited, plain):
+            obs, _ = env.reset()
+            out = got if env is limited else want
+            for steer, pedal in plan:
+                accel, brake = split_pedal(pedal)
+                if env is plain:
+                    accel = limited_accel(accel, float(obs["speedX"][0]), 40.0)
+                    obs, *_ = env.step([steer, accel, brake])
+                else:
+                    assert env.command([steer, pedal])[1:3] == (
+                        limited_accel(accel, float(obs["speedX"][0]), 40.0), brake)
+                    obs, *_ = env.step([steer, pedal])
+                out.append((float(obs["speedX"][0]), float(obs["trackPos"][0])))
+        assert got == want
+        speeds = [v for v, _ in got]
+        assert 35 < max(speeds[:200]) < 45  # at the limit, not past it (full throttle: ~70)
+        assert speeds[219] < speeds[199] - 10  # the brake is the agent's under the limit
+        # a lower limit for the next episode (what the trainer does between episodes)
+        with pytest.raises(ValueError, match="speed_limit_kmh = 0"):
+            limited.speed_limit_kmh = 0
+        assert limited.speed_limit_kmh == 40.0
+        limited.speed_limit_kmh = 25.0
+        obs, _ = limited.reset()
+        speeds = []
+        for _ in range(150):
+            obs, *_ = limited.step([0.0, 1.0])
+            speeds.append(float(obs["speedX"][0]))
+        assert 20 < max(speeds) < 30
+        limited.speed_limit_kmh = None  # off again: full throttle
+        assert limited.command([0.0, 1.0])[1] == 1.0
+    finally:
+        limited.close()
+        plain.close()
+
+
 def test_bad_constructor_arguments() -> None:
     with pytest.raises(tracks.UnknownTrackError, match="installed tracks: .*g-track-1"):
         TorcsEnv("no-such-track")
@@ -404,6 +451,9 @@ def test_bad_constructor_arguments() -> None:
     for v in (0, -10.0, math.nan, "60"):
         with pytest.raises(ValueError, match="full_lock_kmh"):
             TorcsEnv(full_lock_kmh=v)
+    for v in (0, -10.0, math.nan, math.inf, "60", True):
+        with pytest.raises(ValueError, match="speed_limit_kmh"):
+            TorcsEnv(speed_limit_kmh=v)
 
 
 def test_bad_reset_options_and_car() -> None:

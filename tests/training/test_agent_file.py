@@ -139,3 +139,58 @@ def test_an_actor_average_is_what_the_agent_file_and_the_checkpoint_drive(
     with torch.no_grad():
         online = agent.actor(torch.from_numpy(x)[None])[0].numpy()
     assert not np.allclose(np.clip(online, low, high), expect, atol=1e-4)
+
+
+def test_an_agent_file_keeps_the_speed_limit_its_checkpoint_was_trained_under(
+        tmp_path: Path) -> None:
+    """The trainer records each checkpoint's last training episode's limit; an exported file,
+    a checkpoint read as a driver and ``evaluate`` drive under it. Older files read as None."""
+    import json
+
+    import torch
+    from standin_env import StandInTorcsEnv
+
+    from torcs_lab.training.evaluate import evaluate_checkpoint
+    from torcs_lab.training.parts import make_agent
+
+    limit = {"kind": "stepwise", "per": "step", "steps": [[0, 80.0], [200, 100.0], [400, 120.0]]}
+    cfg = RunConfig.model_validate({"tracks": ["g-track-1"], "steps": 500, "control_hz": 10,
+                                    "speed_limit_kmh": limit,
+                                    "agent": {"actor_hidden": [16], "critic_hidden": [16, 16]}})
+    agent = make_agent(cfg, make_observation_builder(cfg).dim, "cpu")
+    d = tmp_path / "run"
+    state = ckpt.TrainerState(episode=4, global_step=260, config_hash=cfg.config_hash(),
+                              speed_limit_kmh=80.0)  # its last episode started before 200
+    checkpoint = ckpt.write_checkpoint(d, ckpt.LATEST, agent, state, include_replay=False)
+    out = export_agent(checkpoint, cfg, tmp_path / "limited.agent.pt", source="limited")
+    driver = load_driver(out)
+    assert driver.meta.speed_limit_kmh == 80.0
+    assert load_driver(checkpoint, cfg).meta.speed_limit_kmh == 80.0
+    env = driver.meta.env("g-track-1")
+    try:
+        assert env.speed_limit_kmh == 80.0
+    finally:
+        env.close()
+    stand_in = StandInTorcsEnv("g-track-1", control_hz=10)
+    evaluate_checkpoint(cfg, checkpoint, ["g-track-1"], 1, env=stand_in)
+    assert stand_in.speed_limit_kmh == 80.0 and stand_in.closed
+    # no limit recorded: the one in force at the checkpoint's step; no step: the run's end
+    ckpt.write_checkpoint(d, ckpt.BEST, agent,
+                          ckpt.TrainerState(episode=5, global_step=410,
+                                            config_hash=cfg.config_hash()),
+                          include_replay=False)
+    best = export_agent(ckpt.agent_path(d, ckpt.BEST), cfg, tmp_path / "b.pt", source="b")
+    assert load_driver(best).meta.speed_limit_kmh == 120.0
+    agent.save(tmp_path / "bare.pt")
+    bare = export_agent(tmp_path / "bare.pt", cfg, tmp_path / "bare.agent.pt", source="bare")
+    assert load_driver(bare).meta.speed_limit_kmh == cfg.final_speed_limit() == 120.0
+    # a run without a limit: none, whatever the checkpoint says
+    plain = RunConfig.model_validate({**cfg.model_dump(mode="json"), "speed_limit_kmh": None})
+    assert load_driver(checkpoint, plain).meta.speed_limit_kmh is None
+    # a file written before the speed limit existed reads as None (the same version)
+    st = torch.load(out, weights_only=True)
+    meta = json.loads(st["meta"])
+    del meta["speed_limit_kmh"]
+    st["meta"] = json.dumps(meta)
+    torch.save(st, tmp_path / "old.agent.pt")
+    assert load_driver(tmp_path / "old.agent.pt").meta.speed_limit_kmh is None

@@ -83,7 +83,7 @@ LR_DECAY_AGENT = {"warmup_steps": 50, "buffer_size": 2000, "actor_hidden": [32, 
 
 
 @pytest.mark.parametrize("agent", ["ddpg", "td3", "noisy-sensors", "lr-decay", "mirrored",
-                                   "random-start", "critic-norm"])
+                                   "random-start", "critic-norm", "speed-limit"])
 def test_stop_then_resume_continues_identically(tmp_path: Path, agent: str) -> None:
     cfg = {"ddpg": _config, "td3": lambda: _config(agent=TD3_AGENT),
            "noisy-sensors": lambda: _config(observation_noise=0.05),
@@ -91,7 +91,8 @@ def test_stop_then_resume_continues_identically(tmp_path: Path, agent: str) -> N
            "mirrored": lambda: _config(mirror_replay=True),
            "random-start": lambda: _config(random_start=0.5),
            "critic-norm": lambda: _config(agent={**LR_DECAY_AGENT, "lr_decay_to": 1.0,
-                                                 "critic_norm": "layer"})}[agent]()
+                                                 "critic_norm": "layer"}),
+           "speed-limit": lambda: _config(speed_limit_kmh=SPEED_LIMIT)}[agent]()
     whole = LocalRunContext(checkpoint_dir=tmp_path / "whole")
     _trainer().train(cfg, whole)
 
@@ -114,6 +115,60 @@ def test_stop_then_resume_continues_identically(tmp_path: Path, agent: str) -> N
         [(e.index, e.global_step, e.track, e.length) for e in whole.episodes]
     assert [e.episode_return for e in both] == pytest.approx(
         [e.episode_return for e in whole.episodes], rel=1e-6)
+    assert ckpt.load_state(part).speed_limit_kmh == ckpt.load_state(tmp_path / "whole") \
+        .speed_limit_kmh
+
+
+SPEED_LIMIT = {"kind": "stepwise", "per": "step", "steps": [[0, 20.0], [200, 30.0], [350, 40.0]]}
+
+
+class _LimitedStandIn(StandInTorcsEnv):
+    """A stand-in with TorcsEnv's rev limiter; it notes the limit each reset drives under."""
+
+    def __init__(self, track: str, made: list[_LimitedStandIn]) -> None:
+        super().__init__(track)
+        self.speed_limit_kmh: float | None = None
+        self.limits: list[float | None] = []
+        made.append(self)
+
+    def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        self.limits.append(self.speed_limit_kmh)
+        return super().reset(seed=seed, options=options)
+
+    def step(self, action: object) -> tuple[dict, float, bool, bool, dict]:
+        from torcs_lab.common.control import limited_accel
+
+        steer, accel, brake = (float(a) for a in action)  # type: ignore[attr-defined]
+        accel = limited_accel(accel, self.v * 3.6, self.speed_limit_kmh)
+        return super().step([steer, accel, brake])
+
+
+def test_a_speed_limit_is_set_per_episode_and_evaluated_under(tmp_path: Path) -> None:
+    """Each training episode drives under the schedule's limit at its start; a periodic
+    evaluation and the checkpoint keep the limit of the last training episode."""
+    from torcs_lab.agent import DDPGAgent
+
+    made: list[_LimitedStandIn] = []
+    cfg = _config(speed_limit_kmh=SPEED_LIMIT, eval_every=200, eval_tracks=["g-track-2"])
+    ctx = LocalRunContext(checkpoint_dir=tmp_path)
+    DDPGTrainer(env_factory=lambda c: _LimitedStandIn(c.tracks[0], made)).train(cfg, ctx)
+    eps = ctx.episodes
+    want = [20.0 if e.global_step < 200 else 30.0 if e.global_step < 350 else 40.0
+            for e in eps]
+    train, evals = made[0], made[1:]
+    assert train.limits == want and set(want) == {20.0, 30.0, 40.0}
+    # each evaluation (after the episode that crosses a mark of 200 steps, and at the end)
+    # drives under the limit of that episode, which started before the mark: here 20 at
+    # step 300 (the schedule says 30 there), 30 at 440, 40 at the end
+    steps = sorted({e.step for e in ctx.evaluations})
+    assert len(evals) == len(steps) >= 2
+    last = [[e for e in eps if e.global_step < s][-1] for s in steps]
+    assert [ev.limits for ev in evals] == [[cfg.speed_limit_at(e.index, e.global_step)]
+                                           for e in last]
+    assert [ev.limits[0] for ev in evals] != [cfg.speed_limit_at(0, s) for s in steps]
+    state = ckpt.load_state(tmp_path)
+    assert state.speed_limit_kmh == want[-1] == 40.0
+    assert DDPGAgent.load(ckpt.agent_path(tmp_path, ckpt.LATEST)).meta["speed_limit_kmh"] == 40.0
 
 
 def test_observation_noise_reaches_what_the_agent_sees_and_stores(tmp_path: Path) -> None:

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
+import sys
 from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import (
@@ -125,6 +127,20 @@ def scheduled_value(value: Scheduled, episode: int, step: int = 0) -> float:
         if clock >= at:
             current = v
     return current
+
+
+def _scaled_schedule(value: Any, f: float) -> Any:
+    """A scheduled knob's JSON form with its episode (or step) axis compressed by ``f``
+    (``RunConfig.scaled_to``); a number or None as it is."""
+    if isinstance(value, dict) and value.get("kind") == "linear":
+        value["episodes"] = max(1, int(round(value["episodes"] * f)))
+    elif isinstance(value, dict) and value.get("kind") == "stepwise":
+        marks: list[list[float]] = []
+        for episode, v in value["steps"]:
+            e = int(round(episode * f))
+            marks.append([max(e, int(marks[-1][0]) + 1) if marks else e, v])
+        value["steps"] = marks
+    return value
 
 
 # --------------------------------------------------------------------------- run parts
@@ -410,6 +426,18 @@ class RunConfig(_Strict):
     """A steering limit that falls with the speed: above this speed a steer action of +-1
     is ``(full_lock_kmh / speed) ** 2`` of the lock (``common.control.steer_scale``).
     None: +-1 is the full lock at every speed (the paper's action)."""
+    speed_limit_kmh: Scheduled | None = None
+    """Beyond the paper, None (no limit: the paper's car) by default: a rev limiter on the
+    throttle. At or above this forward speed (``speedX``) the car gets no throttle; the brake
+    and the steer are the agent's as ever (``common.control.limited_accel``). A number, or a
+    schedule over episodes or steps (``scheduled_value``) read at each training episode's
+    start, so the limit can rise over the run; a periodic evaluation drives with the limit in
+    force at its step, an exported agent file with the one at its checkpoint's step. Why:
+    the agents learn to drive every track at 60-85 km/h in their first 30,000-90,000 steps,
+    then speed up to 115-150 km/h and crash in corners they have not learnt to brake for
+    (results/README.md); a limit that rises over training lets the agent learn to drive, and
+    brake for the corners, at each speed before it can go faster. The scripted warm-up and
+    lead-in drive under the same limit."""
     car: str = "car1-trb1"
     scripted_warmup_steps: Annotated[int, Field(ge=0)] = 0
     """The run's first episodes, up to this many env steps, are driven by the scripted
@@ -459,7 +487,27 @@ class RunConfig(_Strict):
 
     _added_fields = frozenset({"eval_every", "eval_train_tracks", "schedule_scale", "pedals",
                                 "scripted_warmup_steps", "full_lock_kmh",
-                                "observation_noise", "mirror_replay", "random_start"})
+                                "observation_noise", "mirror_replay", "random_start",
+                                "speed_limit_kmh"})
+
+    @field_validator("speed_limit_kmh")
+    @classmethod
+    def _positive_speed_limit(cls, v: Scheduled | None) -> Scheduled | None:
+        if v is None:
+            return v
+        if isinstance(v, LinearSchedule):
+            values = [("start", v.start), ("end", v.end)]
+        elif isinstance(v, StepwiseSchedule):
+            values = [(f"steps[{i}] (at {at})", x) for i, (at, x) in enumerate(v.steps)]
+        else:
+            values = [("", v)]
+        for where, x in values:
+            if not (math.isfinite(x) and x > 0):
+                name = f"speed_limit_kmh {where}".rstrip()
+                raise ValueError(f"{name} = {x!r}: every value of the speed limit must be a "
+                                 "positive speed in km/h (leave speed_limit_kmh out for no "
+                                 "limit)")
+        return v
 
     @model_validator(mode="after")
     def _noise_fits_the_action(self) -> RunConfig:
@@ -492,6 +540,18 @@ class RunConfig(_Strict):
         action_repeat(v)  # raises ValueError unless control_hz divides 50
         return v
 
+    def speed_limit_at(self, episode: int, step: int) -> float | None:
+        """The speed limit (km/h) of the (0-based) ``episode`` that starts at the run's env
+        step ``step`` (``speed_limit_kmh``); None: no limit."""
+        if self.speed_limit_kmh is None:
+            return None
+        return scheduled_value(self.speed_limit_kmh, episode, step)
+
+    def final_speed_limit(self) -> float | None:
+        """The speed limit at the run's end: a stepwise schedule's value at ``steps`` (or
+        its last over episodes), a linear one's ``end``; None: no limit."""
+        return self.speed_limit_at(sys.maxsize, self.steps)
+
     @property
     def action_repeat(self) -> int:
         """Robot ticks (0.02 s each) per control step."""
@@ -513,6 +573,8 @@ class RunConfig(_Strict):
           multiplied by ``f`` (rounded, and kept strictly increasing by moving a mark that
           lands on its predecessor one on).
 
+        The schedules are the reward's weights and ``speed_limit_kmh``.
+
         ``eval_every`` is scaled by ``f`` too, so a run has as many evaluation points at any
         budget. Constant episode lengths, the exploration noise (its decay is in steps and the
         agent's own), the replay buffer and warm-up are left as they are. ``f`` is stored
@@ -531,15 +593,8 @@ class RunConfig(_Strict):
             ep["increment"] = int(round(ep["increment"] / f))
         reward = data["reward"]
         for key, value in reward.items():
-            if isinstance(value, dict) and value.get("kind") == "linear":
-                value["episodes"] = max(1, int(round(value["episodes"] * f)))
-            elif isinstance(value, dict) and value.get("kind") == "stepwise":
-                marks: list[list[float]] = []
-                for episode, v in value["steps"]:
-                    e = int(round(episode * f))
-                    marks.append([max(e, int(marks[-1][0]) + 1) if marks else e, v])
-                value["steps"] = marks
-            reward[key] = value
+            reward[key] = _scaled_schedule(value, f)
+        data["speed_limit_kmh"] = _scaled_schedule(data["speed_limit_kmh"], f)
         return RunConfig.model_validate(data)
 
     def to_json(self) -> str:

@@ -84,6 +84,17 @@ def steer_scale(speed_kmh: float, full_lock_kmh: float | None) -> float:
     return 1.0 if v <= full_lock_kmh else (full_lock_kmh / v) ** 2
 
 
+def limited_accel(accel: float, speed_kmh: float, limit_kmh: float | None) -> float:
+    """The throttle the car gets under a speed limit (``speed_limit_kmh`` in the run config;
+    None: ``accel`` as it is, the paper's car): a rev limiter on the forward speed
+    ``speed_kmh`` (``speedX``). At or above ``limit_kmh`` the throttle is 0, below it the
+    agent's ``accel`` is unchanged; the brake and the steer are not touched, so the agent
+    still steers and brakes, and coasts back under the limit when it lifts."""
+    if limit_kmh is None or speed_kmh < limit_kmh:
+        return accel
+    return 0.0
+
+
 def action_repeat(control_hz: float) -> int:
     """Robot ticks per control step; ``ValueError`` unless ``control_hz`` divides 50."""
     if (not isinstance(control_hz, int | float) or isinstance(control_hz, bool)

@@ -169,6 +169,11 @@ class TorcsEnv(gym.Env):
         full_lock_kmh: above this speed (the last observation's ``speedX``) a steer of
             +-1 is ``(full_lock_kmh / speed) ** 2`` of the steering lock
             (:func:`~torcs_lab.common.control.steer_scale`); None: always the full lock.
+        speed_limit_kmh: a rev limiter: at or above this speed (the last observation's
+            ``speedX``) the throttle is 0, the steer and brake untouched
+            (:func:`~torcs_lab.common.control.limited_accel`); None: no limit. The
+            ``speed_limit_kmh`` attribute may be set (validated) between episodes, as the
+            trainer does for a limit that rises over the run.
         car: TORCS car name (``cars/<car>`` in the data folder).
         timeout_s: how long both sides wait for each other (handshake, each step), in wall
             time; default ``$TORCS_LAB_TIMEOUT_S`` or 10 s (raise it for a machine so busy
@@ -193,6 +198,7 @@ class TorcsEnv(gym.Env):
         manual_gear: bool = False,
         pedals: str = "separate",
         full_lock_kmh: float | None = None,
+        speed_limit_kmh: float | None = None,
         car: str = install.DEFAULT_CAR,
         timeout_s: float | None = None,
         server: str | None = None,
@@ -221,6 +227,7 @@ class TorcsEnv(gym.Env):
             raise ValueError(f"full_lock_kmh = {full_lock_kmh!r}: must be a positive speed in "
                              "km/h, or None for the full lock at every speed")
         self.full_lock_kmh = None if full_lock_kmh is None else float(full_lock_kmh)
+        self.speed_limit_kmh = speed_limit_kmh  # validated by the property's setter
         self.car = car
         self.timeout_s = float(timeout_s)
         self.reward_fn = reward_fn
@@ -398,9 +405,9 @@ class TorcsEnv(gym.Env):
 
     def command(self, action: Any) -> tuple[float, float, float, int]:
         """The (steer, accel, brake, gear) that ``action`` sends to the car now: clipped to
-        the bounds, one pedal split, the steering limit at the last observed speed, the gear
-        chosen (what telemetry records as the command the car got). Raises ``ValueError``
-        for a malformed or non-finite action."""
+        the bounds, one pedal split, the steering limit and the speed limit at the last
+        observed speed, the gear chosen (what telemetry records as the command the car got).
+        Raises ``ValueError`` for a malformed or non-finite action."""
         names = self._action_names
         n = len(names)
         try:
@@ -426,6 +433,10 @@ class TorcsEnv(gym.Env):
         brake = _BRAKE_LO if brake < _BRAKE_LO else (_BRAKE_HI if brake > _BRAKE_HI else brake)
         if self.full_lock_kmh is not None and self._flat is not None:
             steer *= steer_scale(self._flat.item(self._i_speed), self.full_lock_kmh)
+        limit = self._speed_limit  # common.control.limited_accel, inlined: no throttle at
+        if limit is not None and self._flat is not None \
+                and not self._flat.item(self._i_speed) < limit:  # or above the limit
+            accel = 0.0
         if self.manual_gear:
             g = vals[-1]
             if not math.isfinite(g):
@@ -435,6 +446,21 @@ class TorcsEnv(gym.Env):
             return steer, accel, brake, g
         flat = self._flat
         return steer, accel, brake, auto_gear(flat.item(self._i_gear), flat.item(self._i_rpm))
+
+    @property
+    def speed_limit_kmh(self) -> float | None:
+        """The rev limiter's speed in km/h (see the class docstring); None: no limit. May be
+        set between episodes (or steps): it applies from the next action on."""
+        return self._speed_limit
+
+    @speed_limit_kmh.setter
+    def speed_limit_kmh(self, value: float | None) -> None:
+        if value is not None and not (isinstance(value, int | float)
+                                      and not isinstance(value, bool)
+                                      and math.isfinite(value) and value > 0):
+            raise ValueError(f"speed_limit_kmh = {value!r}: must be a positive speed in km/h, "
+                             "or None for no speed limit")
+        self._speed_limit = None if value is None else float(value)
 
     def _on_layout(self, slices: dict[str, slice]) -> None:
         """The parser learnt a (new) message layout: where the fields we read lie."""

@@ -38,19 +38,24 @@ class AgentMeta:
     config_hash: str
     pedals: str = "separate"  # files written before the one-pedal layout have none
     full_lock_kmh: float | None = None  # nor before the speed-dependent steering limit
+    speed_limit_kmh: float | None = None  # nor before the speed limit (None: no limit)
 
     @classmethod
-    def of_run(cls, config: RunConfig, source: str) -> AgentMeta:
+    def of_run(cls, config: RunConfig, source: str,
+               speed_limit_kmh: float | None = None) -> AgentMeta:
+        """``speed_limit_kmh``: the limit the checkpoint was trained under
+        (``checkpoints.trained_speed_limit``); ignored for a run without one."""
         return cls(sensors=config.sensors.model_dump(mode="json"), control_hz=config.control_hz,
                    car=config.car, source=source, config_hash=config.config_hash(),
-                   pedals=config.pedals, full_lock_kmh=config.full_lock_kmh)
+                   pedals=config.pedals, full_lock_kmh=config.full_lock_kmh,
+                   speed_limit_kmh=None if config.speed_limit_kmh is None else speed_limit_kmh)
 
     def env(self, track: str) -> Any:
         """The simulator on ``track`` as this driver observes and acts."""
         from torcs_lab.torcs.env import TorcsEnv
 
         return TorcsEnv(track, control_hz=self.control_hz, pedals=self.pedals,
-                        full_lock_kmh=self.full_lock_kmh,
+                        full_lock_kmh=self.full_lock_kmh, speed_limit_kmh=self.speed_limit_kmh,
                         angles=list(Sensors.model_validate(self.sensors).angles), car=self.car)
 
 
@@ -82,13 +87,16 @@ def _actor_spec(agent: Any) -> dict[str, Any]:
 
 
 def export_agent(checkpoint: Path, config: RunConfig, out: Path, source: str) -> Path:
-    """Write the agent file of ``checkpoint`` (a run's ``.pt``) trained with ``config``."""
+    """Write the agent file of ``checkpoint`` (a run's ``.pt``) trained with ``config``.
+    With ``config.speed_limit_kmh`` the file drives under the limit the checkpoint was last
+    trained under (recorded in it by the trainer; see ``checkpoints.trained_speed_limit``)."""
     import torch
 
     from torcs_lab.agent import DDPGAgent
+    from torcs_lab.training.checkpoints import trained_speed_limit
 
     agent = DDPGAgent.load(checkpoint, "cpu")
-    meta = AgentMeta.of_run(config, source)
+    meta = AgentMeta.of_run(config, source, trained_speed_limit(config, agent.meta))
     state = {"format": AGENT_FORMAT, "version": AGENT_VERSION,
              "actor_spec": json.dumps(_actor_spec(agent)), "meta": json.dumps(asdict(meta)),
              "actor": {k: v.detach().clone() for k, v in agent.policy.state_dict().items()}}
@@ -134,7 +142,10 @@ def load_driver(path: Path, config: RunConfig | None = None) -> Driver:
                 "low": st["action_low"], "high": st["action_high"],
                 "hidden": cfg["actor_hidden"], "activation": cfg["activation"],
                 "norm": cfg["norm"], "final_init": cfg["final_init"]}
-        meta = AgentMeta.of_run(config, str(path))
+        from torcs_lab.training.checkpoints import trained_speed_limit
+
+        meta = AgentMeta.of_run(config, str(path),
+                                trained_speed_limit(config, st.get("meta") or {}))
         weights = DDPGAgent.policy_state(st)
     else:
         raise AgentFileError(f"agent file {path}: not a torcs-lab agent file")

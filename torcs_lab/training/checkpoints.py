@@ -34,7 +34,10 @@ import json
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from torcs_lab.common.config import RunConfig
 
 LATEST = "latest"
 BEST = "best"
@@ -82,6 +85,8 @@ class TrainerState:
     agent_bytes: int = 0
     agent_sha256: str = ""
     format: int = STATE_FORMAT
+    speed_limit_kmh: float | None = None  # the last training episode's (None: no limit,
+    # or a state written before the speed limit existed)
 
     def copy(self) -> TrainerState:
         return dataclasses.replace(self, track_rng=json.loads(json.dumps(self.track_rng)),
@@ -186,7 +191,8 @@ def write_checkpoint(checkpoint_dir: Path, name: str, agent: Any, state: Trainer
     pt, js = agent_path(folder, name), state_path(folder, name)
     tmp_pt, tmp_js = folder / f".{name}.pt.tmp", folder / f".{name}.state.json.tmp"
     meta = {"run_uid": state.run_uid, "config_hash": state.config_hash,
-            "episode": state.episode, "global_step": state.global_step, "name": name}
+            "episode": state.episode, "global_step": state.global_step, "name": name,
+            "speed_limit_kmh": state.speed_limit_kmh}
     try:
         agent.save(tmp_pt, include_replay=include_replay, meta=meta)
     except TypeError:  # an agent whose save takes no meta (stand-ins)
@@ -284,6 +290,23 @@ def load_agent_checked(path: Path, *, run_uid: str | None = None,
                          config_hash=str(meta.get("config_hash") or ""))
     check_identity(inner, path, run_uid=run_uid, config_hash=config_hash, run_name=run_name)
     return agent
+
+
+def trained_speed_limit(config: RunConfig, meta: dict[str, Any] | None) -> float | None:
+    """The speed limit (``config.speed_limit_kmh``) that a checkpoint's agent was last
+    trained under, from the ``meta`` that ``write_checkpoint`` stored in the agent file
+    (``agent.meta``): the evaluations and the agent files of a checkpoint drive with it.
+    None when the run has no limit."""
+    if config.speed_limit_kmh is None:
+        return None
+    meta = meta or {}
+    if meta.get("speed_limit_kmh") is not None:
+        return float(meta["speed_limit_kmh"])
+    if meta.get("episode") is not None and meta.get("global_step") is not None:
+        # no limit recorded (written before any episode ran): the one in force at its step
+        return config.speed_limit_at(int(meta["episode"]), int(meta["global_step"]))
+    # not written by the trainer (no step known): the schedule's value at the run's end
+    return config.final_speed_limit()
 
 
 def damaged_hint(path: Path, which: str) -> str:

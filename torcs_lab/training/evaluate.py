@@ -181,7 +181,8 @@ def evaluate_checkpoint(config: RunConfig, checkpoint: Path, tracks: list[str], 
 
     The checkpoint is checked first (``verify_checkpoint``): one of another run
     (``run_uid``) or written with another config (``config_hash``, default: that of
-    ``config``) is refused."""
+    ``config``) is refused. A run with ``speed_limit_kmh`` drives under the limit the
+    checkpoint was last trained under (``checkpoints.trained_speed_limit``)."""
     import torch
 
     from torcs_lab.training.parts import make_env, make_observation_builder
@@ -194,6 +195,10 @@ def evaluate_checkpoint(config: RunConfig, checkpoint: Path, tracks: list[str], 
     builder = make_observation_builder(config)
     if env is None:
         env = make_env(config)
+    if config.speed_limit_kmh is not None:  # the limit the checkpoint was trained under
+        from torcs_lab.training.checkpoints import trained_speed_limit
+
+        env.speed_limit_kmh = trained_speed_limit(config, getattr(agent, "meta", None))
 
     def policy(x: Any) -> Any:
         return agent.act(x, explore=False)

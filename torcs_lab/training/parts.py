@@ -68,9 +68,11 @@ def make_env(config: RunConfig) -> Any:
     """The real simulator for a run (imported lazily: the module loads without TORCS)."""
     from torcs_lab.torcs.env import TorcsEnv
 
+    # speed_limit_kmh: the run's first; the trainer sets each episode's, evaluations theirs
     return TorcsEnv(config.tracks[0], control_hz=config.control_hz, pedals=config.pedals,
-                    full_lock_kmh=config.full_lock_kmh, angles=list(config.sensors.angles),
-                    car=config.car)
+                    full_lock_kmh=config.full_lock_kmh,
+                    speed_limit_kmh=config.speed_limit_at(0, 0),
+                    angles=list(config.sensors.angles), car=config.car)
 
 
 def make_agent(config: RunConfig, obs_dim: int, device: str) -> Any:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import sys
 from collections.abc import Callable
 from typing import Any
 
@@ -61,12 +62,22 @@ class PeriodicEvaluator:
     def due(self, global_step: int) -> bool:
         return self.enabled and self.next_due is not None and global_step >= self.next_due
 
-    def run(self, agent: Any, builder: Any, global_step: int) -> list[EvaluationRecord]:
-        """Drive every evaluation track once (``eval_laps`` laps); records carry the step."""
+    def run(self, agent: Any, builder: Any, global_step: int, *,
+            speed_limit_kmh: float | None = None) -> list[EvaluationRecord]:
+        """Drive every evaluation track once (``eval_laps`` laps); records carry the step.
+
+        ``speed_limit_kmh``: the rev limiter the drives run under, for a run with
+        ``speed_limit_kmh`` (the trainer passes its last training episode's: the agent was
+        trained under it); None: the run's limit at ``global_step`` (episode unknown: a
+        schedule over episodes reads its value at the run's end)."""
         from torcs_lab.torcs.errors import TorcsError
 
         cfg = self.config
         env = self.env_factory(cfg)
+        if cfg.speed_limit_kmh is not None:
+            if speed_limit_kmh is None:
+                speed_limit_kmh = cfg.speed_limit_at(sys.maxsize, global_step)
+            env.speed_limit_kmh = speed_limit_kmh
 
         def policy(x: Any) -> Any:
             return agent.act(x, explore=False)

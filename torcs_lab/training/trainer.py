@@ -7,6 +7,9 @@ One run = the run's resolved ``RunConfig`` + a ``DDPGAgent`` + a ``TorcsEnv``:
 - with ``config.random_start`` an episode may begin where a scripted lead-in leaves
   the car along the lap (``torcs_lab.training.lead_in``): simulator steps only, not the
   episode's, the budget's or the replay's;
+- with ``config.speed_limit_kmh`` the env's rev limiter is set at each episode's start to
+  the schedule's value for that episode and step (kept in the trainer state: the periodic
+  evaluations and the checkpoints' agent files drive with the last episode's limit);
 - the episode is cut at ``config.episode.limit(k)`` steps (``truncated``: the
   agent bootstraps from the last state), or ends early (``terminated``) by
   ``config.termination`` (turned away from the track axis, off road, no progress)
@@ -228,6 +231,7 @@ class DDPGTrainer:
         agent.mirror = make_mirror(config, builder)
         noise_sd = config.observation_noise
         lr_decays = config.agent.lr_decay_to != 1.0
+        limited = config.speed_limit_kmh is not None
 
         def sensed(obs: dict[str, Any]) -> np.ndarray:
             x = builder.build(obs)
@@ -261,6 +265,9 @@ class DDPGTrainer:
                 start = self._snapshot(agent, state, rng, recent, limit)
                 track = config.tracks[int(rng.integers(len(config.tracks)))]
                 reward_fn = episode_reward(config, k, state.global_step)
+                if limited:  # the episode's speed limit (its lead-in and warm-up drive it too)
+                    state.speed_limit_kmh = config.speed_limit_at(k, state.global_step)
+                    env.speed_limit_kmh = state.speed_limit_kmh
                 weights = reward_fn.weights
                 t0 = time.monotonic()
                 first_step = state.global_step
@@ -433,7 +440,9 @@ class DDPGTrainer:
         """A periodic evaluation, recorded; the agent is kept as ``eval-best`` when it drove
         the training tracks better than at every earlier mark (needs ``eval_train_tracks``:
         held-out tracks never choose an agent)."""
-        records = evaluator.run(agent, builder, state.global_step)
+        # with the speed limit the agent was last trained under (that of its last episode)
+        records = evaluator.run(agent, builder, state.global_step,
+                                speed_limit_kmh=state.speed_limit_kmh)
         ctx.record_evaluations(records)
         train = [r for r in records if r.track in config.tracks]
         if not config.eval_train_tracks or not train or ctx.lost:
