@@ -63,6 +63,22 @@ def test_evaluations_at_each_mark_and_training_unchanged(torcs_robot: None,
         state.best_eval_score
     assert not ckpt.agent_path(tmp_path / "plain", ckpt.EVAL_BEST).exists()
     assert ckpt.resolve_checkpoint(tmp_path / "eval", "eval-best").name == "eval-best.pt"
+    # every mark's driver is kept as an agent file, the eval-best one among them: the
+    # same actor as the eval-best checkpoint's, loadable without the run
+    import torch
+
+    from torcs_lab.agent import DDPGAgent
+    from torcs_lab.training.agent_file import load_driver
+
+    kept = sorted((tmp_path / "eval" / ckpt.EVAL_AGENTS).iterdir())
+    assert [p.name for p in kept] == [f"step-{st}.agent.pt" for st in steps]
+    driver = load_driver(ckpt.eval_agent_path(tmp_path / "eval", best_step))
+    assert f"periodic evaluation at step {best_step}" in driver.meta.source
+    best = DDPGAgent.load(ckpt.agent_path(tmp_path / "eval", ckpt.EVAL_BEST), "cpu")
+    for (k, v), (k2, v2) in zip(driver.actor.state_dict().items(),
+                                best.policy.state_dict().items(), strict=True):
+        assert k == k2 and torch.equal(v, v2)
+    assert not (tmp_path / "plain" / ckpt.EVAL_AGENTS).exists()
 
 
 def test_schedule_of_marks_and_tracks() -> None:

@@ -90,16 +90,26 @@ def export_agent(checkpoint: Path, config: RunConfig, out: Path, source: str) ->
     """Write the agent file of ``checkpoint`` (a run's ``.pt``) trained with ``config``.
     With ``config.speed_limit_kmh`` the file drives under the limit the checkpoint was last
     trained under (recorded in it by the trainer; see ``checkpoints.trained_speed_limit``)."""
-    import torch
 
     from torcs_lab.agent import DDPGAgent
     from torcs_lab.training.checkpoints import trained_speed_limit
 
     agent = DDPGAgent.load(checkpoint, "cpu")
-    meta = AgentMeta.of_run(config, source, trained_speed_limit(config, agent.meta))
+    return write_agent_file(agent, config, out, source,
+                            trained_speed_limit(config, agent.meta))
+
+
+def write_agent_file(agent: Any, config: RunConfig, out: Path, source: str,
+                     speed_limit_kmh: float | None = None) -> Path:
+    """Write the agent file of ``agent`` (a ``DDPGAgent`` in memory: its evaluated policy)
+    trained with ``config``; ``speed_limit_kmh``: the limit it drives under."""
+    import torch
+
+    meta = AgentMeta.of_run(config, source, speed_limit_kmh)
     state = {"format": AGENT_FORMAT, "version": AGENT_VERSION,
              "actor_spec": json.dumps(_actor_spec(agent)), "meta": json.dumps(asdict(meta)),
-             "actor": {k: v.detach().clone() for k, v in agent.policy.state_dict().items()}}
+             "actor": {k: v.detach().to("cpu").clone()
+                       for k, v in agent.policy.state_dict().items()}}
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp")

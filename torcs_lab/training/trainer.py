@@ -48,6 +48,7 @@ from torcs_lab.common.config import RunConfig
 from torcs_lab.common.records import EpisodeRecord, RunContext
 from torcs_lab.common.summaries import SMOOTHING_EPISODES, evaluation_score
 from torcs_lab.training import checkpoints as ckpt
+from torcs_lab.training.agent_file import write_agent_file
 from torcs_lab.training.cores import update_thread_wanted
 from torcs_lab.training.lead_in import (
     RandomStart,
@@ -444,6 +445,12 @@ class DDPGTrainer:
         records = evaluator.run(agent, builder, state.global_step,
                                 speed_limit_kmh=state.speed_limit_kmh)
         ctx.record_evaluations(records)
+        if not ctx.lost:  # every mark's driver, for picks after the run (scorecard --pick)
+            write_agent_file(agent, config, ckpt.eval_agent_path(ctx.checkpoint_dir,
+                                                                 state.global_step),
+                             f"run {ctx.run_uid or '(standalone)'} (seed {config.seed}), "
+                             f"periodic evaluation at step {state.global_step}",
+                             state.speed_limit_kmh)
         train = [r for r in records if r.track in config.tracks]
         if not config.eval_train_tracks or not train or ctx.lost:
             return
