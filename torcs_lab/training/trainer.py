@@ -40,6 +40,7 @@ import copy
 import time
 from collections import deque
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -448,8 +449,9 @@ class DDPGTrainer:
         if not ctx.lost:  # every mark's driver, for picks after the run (scorecard --pick)
             write_agent_file(agent, config, ckpt.eval_agent_path(ctx.checkpoint_dir,
                                                                  state.global_step),
-                             f"run {ctx.run_uid or '(standalone)'} (seed {config.seed}), "
-                             f"periodic evaluation at step {state.global_step}",
+                             f"{Path(ctx.checkpoint_dir).name} (seed {config.seed}, run uid "
+                             f"{ctx.run_uid or 'none'}), periodic evaluation at step "
+                             f"{state.global_step}",
                              state.speed_limit_kmh)
         train = [r for r in records if r.track in config.tracks]
         if not config.eval_train_tracks or not train or ctx.lost:
