@@ -213,6 +213,32 @@ for pick in final train-best; do
   torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start-gamma-985 \
     --seeds 0,1,2 --pick "$pick" --db "$DB"
 done
+# 2026-12-22, AMD EPYC Zen 3: the picks over the 300k rows, and a speed limit rising over
+# the run (runs 160-162); its train-best picks are the runs' eval-best checkpoints
+for pick in final train-best train-fastest; do
+  torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert \
+    -v unscaled-5step-invert-random-start -v unscaled-5step-invert-random-start-gamma-98 \
+    -v unscaled-5step-invert-random-start-gamma-985 \
+    -v unscaled-5step-invert-random-start-centre-falls \
+    -v unscaled-5step-invert-random-start-late-half-centre \
+    -v unscaled-5step-invert-random-start-gamma-98-average \
+    -v unscaled-5step-invert-random-start-gamma-98-twin-critics -v paper \
+    --pick "$pick" --db "$DB"
+done
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-rising-speed-limit \
+  --seeds 0,1,2 --workers 3 --db "$DB"
+for pick in final train-best train-fastest; do
+  torcs-lab scorecard beyond --steps 300000 \
+    -v unscaled-5step-invert-random-start-rising-speed-limit --seeds 0,1,2 --pick "$pick" \
+    --db "$DB"
+done
+for spec in run160:rising-speed-limit-s0 run161:rising-speed-limit-s1 \
+            run162:rising-speed-limit-s2; do
+  torcs-lab export-agent "${spec%%:*}" --checkpoint eval-best --db "$DB" \
+    -o "results/beyond/${spec##*:}.agent.pt"
+  torcs-lab drive --agent "results/beyond/${spec##*:}.agent.pt" --track "$UNNAMED" --json \
+    --db "$DB" > "results/beyond/${spec##*:}-unnamed-road-tracks.jsonl"
+done
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
