@@ -239,6 +239,16 @@ for spec in run160:rising-speed-limit-s0 run161:rising-speed-limit-s1 \
   torcs-lab drive --agent "results/beyond/${spec##*:}.agent.pt" --track "$UNNAMED" --json \
     --db "$DB" > "results/beyond/${spec##*:}-unnamed-road-tracks.jsonl"
 done
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-995 --seeds 0,1,2 \
+  --workers 3 --db "$DB"
+for pick in final train-best train-fastest; do
+  torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start-gamma-995 \
+    --seeds 0,1,2 --pick "$pick" --db "$DB"
+done
+torcs-lab report --experiment beyond --steps 300000 -v unscaled-5step-invert-random-start \
+  -v unscaled-5step-invert-random-start-rising-speed-limit \
+  -v unscaled-5step-invert-random-start-gamma-995 --name beyond-speed-limit --db "$DB" \
+  --out-dir results/beyond
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"

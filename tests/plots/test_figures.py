@@ -126,15 +126,22 @@ def test_sparkline() -> None:
     assert sparkline([]) == ""
 
 
-def test_a_long_legend_goes_in_two_columns_and_the_figure_grows() -> None:
+def test_a_long_legend_goes_in_columns_and_the_figure_grows() -> None:
     """Fourteen ~60-character variant labels in one bottom row ran off both edges of the
-    beyond figure; past four labels the legend has two columns and rows of height."""
-    assert legend_layout(1) == (None, 0.0)
-    assert legend_layout(4) == (None, 0.0)
-    columns, extra = legend_layout(14)
+    beyond figure, and so did three of 45-64 characters (beyond-speed-limit): a legend
+    longer than one row has two columns (one where a label is too long for half the
+    width) and rows of height."""
+    assert legend_layout(["5 tracks"]) == (None, 0.0)
+    assert legend_layout(["odd", "even", "all", "half"]) == (None, 0.0)
+    columns, extra = legend_layout([f"final recipe + ingredient number {i:02d}" for i in range(14)])
     assert columns == 2
     assert extra == pytest.approx(7 * 0.22)
-    assert legend_layout(15)[1] > extra
+    assert legend_layout([f"final recipe + ingredient number {i:02d}"
+                          for i in range(15)])[1] > extra
+    three = ["final recipe + random start",
+             "final recipe + random start + a speed limit rising over the run",
+             "final recipe + random start + discount 0.995"]
+    assert legend_layout(three) == (1, pytest.approx(3 * 0.22))
 
 
 def test_steps_keeps_one_budget_of_a_variant_run_at_several(tmp_path: Path) -> None:

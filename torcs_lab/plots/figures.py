@@ -235,7 +235,7 @@ def draw(fd: FigureData):  # type: ignore[no-untyped-def]
     for df in (raw, summ):
         df["label"] = pd.Categorical(df["label"], categories=label_order)
     xlab = "training steps" if fd.x == "steps" else "episodes"
-    columns, extra = legend_layout(len(label_order))
+    columns, extra = legend_layout(label_order)
     plot = (
         p9.ggplot()
         + p9.geom_line(raw, p9.aes("x", "ret", color="label", group="run"), alpha=0.18, size=0.3)
@@ -268,13 +268,17 @@ def draw(fd: FigureData):  # type: ignore[no-untyped-def]
     return plot
 
 
-def legend_layout(n_labels: int) -> tuple[int | None, float]:
-    """(columns, extra inches of figure height) of a bottom legend with ``n_labels`` entries:
-    variant labels run to ~60 characters, so more than four side by side overflow the
-    8-inch figure and are cut off at both edges; past four they go in two columns."""
-    if n_labels <= 4:
+def legend_layout(labels: Sequence[str]) -> tuple[int | None, float]:
+    """(columns, extra inches of figure height) of a bottom legend of ``labels``. One row
+    holds ~130 characters across the 8-inch figure (each entry's key and gap ~5 more):
+    longer, three ~60-character variant labels side by side ran off both edges. Past one
+    row the legend takes two columns, or one where a label is too long for half the width;
+    each further row adds height."""
+    n = len(labels)
+    if sum(len(str(x)) + 5 for x in labels) <= 130:
         return None, 0.0
-    return 2, 0.22 * -(-n_labels // 2)
+    columns = 2 if max(len(str(x)) for x in labels) <= 60 else 1
+    return columns, 0.22 * -(-n // columns)
 
 
 def figures_dir() -> Path:
@@ -308,7 +312,7 @@ def write_figure(fd: FigureData, stem: str, out_dir: Path | None = None,
         # one legend, under the lower panel (same labels and colours); the composition takes
         # its size from its plots' themes: room for both panels and that legend
         plot += p9.theme(legend_position="none")
-        height = (7 if fd.stacked else 4.5) + 3.6 + legend_layout(len(label_order(fd)))[1]
+        height = (7 if fd.stacked else 4.5) + 3.6 + legend_layout(label_order(fd))[1]
         plot = Stack([plot, below]) & p9.theme(figure_size=(8, height))  # type: ignore[list-item]
     paths = [out_dir / f"{stem}.png", out_dir / f"{stem}.pdf"]
     with warnings.catch_warnings():

@@ -79,7 +79,7 @@ def draw_heldout(data: pd.DataFrame, label_order: list[str]):  # type: ignore[no
     for df in (summ, data):
         df["label"] = pd.Categorical(df["label"], categories=label_order)
         df["metric"] = pd.Categorical(df["metric"], categories=[DISTANCE, LAPPED])
-    columns, extra = legend_layout(len(label_order))
+    columns, extra = legend_layout(label_order)
     plot = (p9.ggplot(summ, p9.aes("step", "mean", color="label", fill="label"))
             + p9.geom_point(data, p9.aes("step", "value", color="label"), alpha=0.35,
                             size=1.2, inherit_aes=False)
