@@ -232,8 +232,15 @@ for pick in final train-best train-fastest; do
     -v unscaled-5step-invert-random-start-rising-speed-limit --seeds 0,1,2 --pick "$pick" \
     --db "$DB"
 done
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-rising-speed-limit \
+  --seeds 3,4,5 --workers 3 --db "$DB"
+for pick in final train-best train-fastest; do
+  torcs-lab scorecard beyond --steps 300000 \
+    -v unscaled-5step-invert-random-start-rising-speed-limit --pick "$pick" --db "$DB"
+done
 for spec in run160:rising-speed-limit-s0 run161:rising-speed-limit-s1 \
-            run162:rising-speed-limit-s2; do
+            run162:rising-speed-limit-s2 run166:rising-speed-limit-s3 \
+            run167:rising-speed-limit-s4 run168:rising-speed-limit-s5; do
   torcs-lab export-agent "${spec%%:*}" --checkpoint eval-best --db "$DB" \
     -o "results/beyond/${spec##*:}.agent.pt"
   torcs-lab drive --agent "results/beyond/${spec##*:}.agent.pt" --track "$UNNAMED" --json \
