@@ -431,8 +431,9 @@ class RunConfig(_Strict):
     throttle. At or above this forward speed (``speedX``) the car gets no throttle; the brake
     and the steer are the agent's as ever (``common.control.limited_accel``). A number, or a
     schedule over episodes or steps (``scheduled_value``) read at each training episode's
-    start, so the limit can rise over the run; a periodic evaluation drives with the limit in
-    force at its step, an exported agent file with the one at its checkpoint's step. Why:
+    start, so the limit can rise over the run; a periodic evaluation, and the agent file of a
+    checkpoint, drive under the limit of the last training episode before them (the one the
+    agent was trained under; ``training.checkpoints.trained_speed_limit``). Why:
     the agents learn to drive every track at 60-85 km/h in their first 30,000-90,000 steps,
     then speed up to 115-150 km/h and crash in corners they have not learnt to brake for
     (results/README.md); a limit that rises over training lets the agent learn to drive, and

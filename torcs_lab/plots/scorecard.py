@@ -109,8 +109,8 @@ def _lap_ratios(at: Any, car: str, ref_lap: Callable[[str, str], float | None]) 
     return ratios
 
 
-def _picked_step(v: Any, train: set[str], pick: str, car: str = "",
-                 ref_lap: Callable[[str, str], float | None] | None = None) -> Any:
+def _picked_step(v: Any, train: set[str], pick: str, car: str,
+                 ref_lap: Callable[[str, str], float | None]) -> Any:
     """The evaluation mark scored for one run's evaluations ``v`` (pandas); ``ref_lap``
     (track, car -> the robots' best lap) is read by ``train-fastest`` only."""
     steps = sorted(v["step"].unique())
@@ -123,9 +123,10 @@ def _picked_step(v: Any, train: set[str], pick: str, car: str = "",
         if len(at):
             score = evaluation_score(list(at["laps"]), list(at["distance_before_offroad_m"]))
             scored.append((score, -step))
-            ratios = _lap_ratios(at, car, ref_lap) if ref_lap is not None else []
-            if score[0] >= math.ceil(DRIVES_SHARE * len(train)) and ratios:
-                fastest.append((statistics.median(ratios), -step))
+            if pick == "train-fastest" and score[0] >= math.ceil(DRIVES_SHARE * len(train)):
+                ratios = _lap_ratios(at, car, ref_lap)
+                if ratios:
+                    fastest.append((statistics.median(ratios), -step))
     if pick == "train-fastest" and fastest:
         return -min(fastest)[1]
     return -max(scored)[1] if scored else steps[-1]

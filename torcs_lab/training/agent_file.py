@@ -90,7 +90,6 @@ def export_agent(checkpoint: Path, config: RunConfig, out: Path, source: str) ->
     """Write the agent file of ``checkpoint`` (a run's ``.pt``) trained with ``config``.
     With ``config.speed_limit_kmh`` the file drives under the limit the checkpoint was last
     trained under (recorded in it by the trainer; see ``checkpoints.trained_speed_limit``)."""
-
     from torcs_lab.agent import DDPGAgent
     from torcs_lab.training.checkpoints import trained_speed_limit
 

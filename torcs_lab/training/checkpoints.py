@@ -47,7 +47,10 @@ EVAL_BEST = "eval-best"
 ``torcs_lab.common.summaries.evaluation_score``); without replay, written when one beats
 the earlier ones."""
 NAMED = (LATEST, BEST, PREVIOUS, EVAL_BEST)
+"""The checkpoints ``--checkpoint`` takes by name."""
 EVAL_AGENTS = "evals"  # the folder of every periodic evaluation's agent file
+OWNER_FILE = "run.json"
+STATE_FORMAT = 2  # 1: no format key, no uid, no digest (before migration 0004)
 
 
 def eval_agent_path(checkpoint_dir: Path, step: int) -> Path:
@@ -56,9 +59,6 @@ def eval_agent_path(checkpoint_dir: Path, step: int) -> Path:
     agent picked from the database afterwards (``scorecard --pick train-fastest``, any
     mark between ``eval-best`` and the end) can be driven and committed."""
     return Path(checkpoint_dir) / EVAL_AGENTS / f"step-{int(step)}.agent.pt"
-"""The checkpoints ``--checkpoint`` takes by name."""
-OWNER_FILE = "run.json"
-STATE_FORMAT = 2  # 1: no format key, no uid, no digest (before migration 0004)
 
 
 class CheckpointError(Exception):
