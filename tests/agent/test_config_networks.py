@@ -283,6 +283,32 @@ def test_speed_limit_is_a_positive_number_or_schedule() -> None:
         assert [err["loc"][0] for err in e.value.errors()] == ["speed_limit_kmh"]
 
 
+def test_an_earned_speed_limit_is_judged_by_its_rule() -> None:
+    from torcs_lab.common.config import EarnedSpeedLimit
+
+    cfg = RunConfig(speed_limit_kmh={"kind": "earned", "start": 80.0, "max": 100.0})
+    rule = cfg.speed_limit_kmh
+    assert isinstance(rule, EarnedSpeedLimit)
+    assert (rule.step_kmh, rule.episodes, rule.raise_below, rule.lower_above,
+            rule.min_speed_share) == (10.0, 10, 0.2, 0.5, 0.6)
+    # before any episode (and what a config alone can say): its start
+    assert cfg.speed_limit_at(0, 0) == cfg.speed_limit_at(99, 10**6) == 80.0
+    assert cfg.final_speed_limit() == 80.0
+    # 2 of 10 off the road at 60 km/h under 90: raised; at 50 km/h (not using it): held
+    assert rule.judge(90.0, 2, 10, 60.0) == 100.0 and rule.judge(90.0, 2, 10, 50.0) == 90.0
+    assert rule.judge(100.0, 0, 10, 95.0) == 100.0  # at max
+    assert rule.judge(90.0, 3, 10, 85.0) == 90.0  # between the shares: held
+    assert rule.judge(90.0, 5, 10, 85.0) == 80.0 and rule.judge(80.0, 9, 10, 70.0) == 80.0
+    for bad, where in (({"start": 80.0, "max": 60.0}, "max = 60.0 is below start = 80.0"),
+                       ({"start": 80.0, "max": 90.0, "raise_below": 0.5, "lower_above": 0.5},
+                        "lower_above = 0.5 must be above raise_below = 0.5"),
+                       ({"start": 0.0, "max": 90.0}, "start"),
+                       ({"start": 80.0, "max": 90.0, "episodes": 0}, "episodes"),
+                       ({"start": 80.0, "max": 90.0, "speed": 3}, "speed")):
+        with pytest.raises(pydantic.ValidationError, match=where):
+            RunConfig(speed_limit_kmh={"kind": "earned", **bad})
+
+
 @pytest.mark.parametrize("data,digest", HASHES_BEFORE_TD3)
 def test_speed_limit_at_its_default_keeps_the_config_hash(data: dict, digest: str) -> None:
     c = RunConfig.model_validate(data)

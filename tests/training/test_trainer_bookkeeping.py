@@ -83,7 +83,8 @@ LR_DECAY_AGENT = {"warmup_steps": 50, "buffer_size": 2000, "actor_hidden": [32, 
 
 
 @pytest.mark.parametrize("agent", ["ddpg", "td3", "noisy-sensors", "lr-decay", "mirrored",
-                                   "random-start", "critic-norm", "speed-limit"])
+                                   "random-start", "critic-norm", "speed-limit",
+                                   "earned-speed-limit"])
 def test_stop_then_resume_continues_identically(tmp_path: Path, agent: str) -> None:
     cfg = {"ddpg": _config, "td3": lambda: _config(agent=TD3_AGENT),
            "noisy-sensors": lambda: _config(observation_noise=0.05),
@@ -92,7 +93,10 @@ def test_stop_then_resume_continues_identically(tmp_path: Path, agent: str) -> N
            "random-start": lambda: _config(random_start=0.5),
            "critic-norm": lambda: _config(agent={**LR_DECAY_AGENT, "lr_decay_to": 1.0,
                                                  "critic_norm": "layer"}),
-           "speed-limit": lambda: _config(speed_limit_kmh=SPEED_LIMIT)}[agent]()
+           "speed-limit": lambda: _config(speed_limit_kmh=SPEED_LIMIT),
+           # blocks of 2 episodes: the stop after 3 leaves one open in the checkpoint
+           "earned-speed-limit": lambda: _config(speed_limit_kmh=EARNED_LIMIT,
+                                                 termination={"off_road": True})}[agent]()
     whole = LocalRunContext(checkpoint_dir=tmp_path / "whole")
     _trainer().train(cfg, whole)
 
@@ -117,6 +121,7 @@ def test_stop_then_resume_continues_identically(tmp_path: Path, agent: str) -> N
         [e.episode_return for e in whole.episodes], rel=1e-6)
     assert ckpt.load_state(part).speed_limit_kmh == ckpt.load_state(tmp_path / "whole") \
         .speed_limit_kmh
+    assert [e.speed_limit_kmh for e in both] == [e.speed_limit_kmh for e in whole.episodes]
 
 
 SPEED_LIMIT = {"kind": "stepwise", "per": "step", "steps": [[0, 20.0], [200, 30.0], [350, 40.0]]}
@@ -169,6 +174,37 @@ def test_a_speed_limit_is_set_per_episode_and_evaluated_under(tmp_path: Path) ->
     state = ckpt.load_state(tmp_path)
     assert state.speed_limit_kmh == want[-1] == 40.0
     assert DDPGAgent.load(ckpt.agent_path(tmp_path, ckpt.LATEST)).meta["speed_limit_kmh"] == 40.0
+
+
+EARNED_LIMIT = {"kind": "earned", "start": 20.0, "max": 35.0, "step_kmh": 5.0, "episodes": 2,
+                "raise_below": 0.5, "lower_above": 0.6, "min_speed_share": 0.0}
+
+
+def test_an_earned_speed_limit_follows_the_episodes_it_judges(tmp_path: Path) -> None:
+    """Each block of 2 training episodes is judged by the rule; the next episodes drive
+    under its verdict, each episode's record keeps its limit, the checkpoint the last."""
+    from torcs_lab.common.config import EarnedSpeedLimit
+    from torcs_lab.training.speed_limit import CRASHES
+
+    made: list[_LimitedStandIn] = []
+    cfg = _config(steps=900, speed_limit_kmh=EARNED_LIMIT, termination={"off_road": True})
+    rule = cfg.speed_limit_kmh
+    assert isinstance(rule, EarnedSpeedLimit)
+    ctx = LocalRunContext(checkpoint_dir=tmp_path)
+    DDPGTrainer(env_factory=lambda c: _LimitedStandIn(c.tracks[0], made)).train(cfg, ctx)
+    eps = ctx.episodes
+    want, limit = [], 20.0
+    for i in range(len(eps)):
+        want.append(limit)
+        if i % 2 == 1:
+            block = eps[i - 1: i + 1]
+            limit = rule.judge(limit, sum(b.termination in CRASHES for b in block), 2,
+                               sum(b.mean_speed_kmh for b in block) / 2)
+    assert [e.speed_limit_kmh for e in eps] == want == made[0].limits
+    assert len(set(want)) > 1  # it was judged, and moved
+    state = ckpt.load_state(tmp_path)
+    assert state.speed_limit_kmh == limit
+    assert state.limit_block_episodes == len(eps) % 2
 
 
 def test_observation_noise_reaches_what_the_agent_sees_and_stores(tmp_path: Path) -> None:

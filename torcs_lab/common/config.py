@@ -129,6 +129,54 @@ def scheduled_value(value: Scheduled, episode: int, step: int = 0) -> float:
     return current
 
 
+class EarnedSpeedLimit(_Strict):
+    """A speed limit the agent earns (``RunConfig.speed_limit_kmh``), where a schedule
+    raises it at fixed steps whatever the agent does.
+
+    The limit starts at ``start``. The trainer judges it over blocks of ``episodes``
+    training episodes driven under the same limit: a block with at most ``raise_below`` of
+    its episodes ended off the road (or turned across it: a crash,
+    ``training.speed_limit.CRASHES``), driven at a mean speed of at least
+    ``min_speed_share`` of the limit, raises it by ``step_kmh`` (to ``max`` at most); a
+    block with at least ``lower_above`` of them off the road lowers it by ``step_kmh`` (to
+    ``start`` at least); any other block holds it. Each judgement starts a new block.
+    Why: under a fixed schedule four seeds of six rode the limit into crashes as soon as
+    it passed 100 km/h and the schedule kept raising it (results/README.md); here a seed
+    that crashes at a speed stays below it until it drives there, and a seed that drives
+    far below the limit (it has not used the one it has) does not get a higher one.
+    """
+
+    kind: Literal["earned"]
+    start: Annotated[float, Field(gt=0)]
+    max: Annotated[float, Field(gt=0)]
+    step_kmh: Annotated[float, Field(gt=0)] = 10.0
+    episodes: Annotated[int, Field(gt=0)] = 10
+    raise_below: Annotated[float, Field(ge=0, le=1)] = 0.2
+    lower_above: Annotated[float, Field(ge=0, le=1)] = 0.5
+    min_speed_share: Annotated[float, Field(ge=0, le=1)] = 0.6
+
+    @model_validator(mode="after")
+    def _ordered(self) -> EarnedSpeedLimit:
+        if self.max < self.start:
+            raise ValueError(f"max = {self.max!r} is below start = {self.start!r}: the "
+                             "earned limit rises from start to max")
+        if self.lower_above <= self.raise_below:
+            raise ValueError(f"lower_above = {self.lower_above!r} must be above raise_below "
+                             f"= {self.raise_below!r} (shares of a block's episodes that "
+                             "ended off the road)")
+        return self
+
+    def judge(self, limit: float, off_road: int, episodes: int, mean_speed_kmh: float) -> float:
+        """The limit after a block of ``episodes`` episodes under ``limit``, ``off_road`` of
+        them ended off the road, at a mean speed of ``mean_speed_kmh``."""
+        share = off_road / episodes
+        if share <= self.raise_below and mean_speed_kmh >= self.min_speed_share * limit:
+            return min(limit + self.step_kmh, self.max)
+        if share >= self.lower_above:
+            return max(limit - self.step_kmh, self.start)
+        return limit
+
+
 def _scaled_schedule(value: Any, f: float) -> Any:
     """A scheduled knob's JSON form with its episode (or step) axis compressed by ``f``
     (``RunConfig.scaled_to``); a number or None as it is."""
@@ -426,7 +474,7 @@ class RunConfig(_Strict):
     """A steering limit that falls with the speed: above this speed a steer action of +-1
     is ``(full_lock_kmh / speed) ** 2`` of the lock (``common.control.steer_scale``).
     None: +-1 is the full lock at every speed (the paper's action)."""
-    speed_limit_kmh: Scheduled | None = None
+    speed_limit_kmh: Scheduled | EarnedSpeedLimit | None = None
     """Beyond the paper, None (no limit: the paper's car) by default: a rev limiter on the
     throttle. At or above this forward speed (``speedX``) the car gets no throttle; the brake
     and the steer are the agent's as ever (``common.control.limited_accel``). A number, or a
@@ -437,8 +485,11 @@ class RunConfig(_Strict):
     the agents learn to drive every track at 60-85 km/h in their first 30,000-90,000 steps,
     then speed up to 115-150 km/h and crash in corners they have not learnt to brake for
     (results/README.md); a limit that rises over training lets the agent learn to drive, and
-    brake for the corners, at each speed before it can go faster. The scripted warm-up and
-    lead-in drive under the same limit."""
+    brake for the corners, at each speed before it can go faster. Or a limit the agent
+    earns (``EarnedSpeedLimit``: ``{kind = "earned", start, max, ...}``), raised when it
+    drives at the one it has and lowered when it crashes. The scripted warm-up and lead-in
+    drive under the same limit; each episode's limit is stored with it
+    (``episodes.speed_limit_kmh``)."""
     car: str = "car1-trb1"
     scripted_warmup_steps: Annotated[int, Field(ge=0)] = 0
     """The run's first episodes, up to this many env steps, are driven by the scripted
@@ -493,8 +544,9 @@ class RunConfig(_Strict):
 
     @field_validator("speed_limit_kmh")
     @classmethod
-    def _positive_speed_limit(cls, v: Scheduled | None) -> Scheduled | None:
-        if v is None:
+    def _positive_speed_limit(cls, v: Scheduled | EarnedSpeedLimit | None
+                              ) -> Scheduled | EarnedSpeedLimit | None:
+        if v is None or isinstance(v, EarnedSpeedLimit):  # its fields are validated there
             return v
         if isinstance(v, LinearSchedule):
             values = [("start", v.start), ("end", v.end)]
@@ -543,14 +595,19 @@ class RunConfig(_Strict):
 
     def speed_limit_at(self, episode: int, step: int) -> float | None:
         """The speed limit (km/h) of the (0-based) ``episode`` that starts at the run's env
-        step ``step`` (``speed_limit_kmh``); None: no limit."""
+        step ``step`` (``speed_limit_kmh``); None: no limit. An earned limit depends on how
+        the episodes before went, which only the trainer knows
+        (``training.speed_limit.SpeedLimit``): here it is its ``start``."""
         if self.speed_limit_kmh is None:
             return None
+        if isinstance(self.speed_limit_kmh, EarnedSpeedLimit):
+            return self.speed_limit_kmh.start
         return scheduled_value(self.speed_limit_kmh, episode, step)
 
     def final_speed_limit(self) -> float | None:
         """The speed limit at the run's end: a stepwise schedule's value at ``steps`` (or
-        its last over episodes), a linear one's ``end``; None: no limit."""
+        its last over episodes), a linear one's ``end``, an earned one's ``start`` (what it
+        reached is in the checkpoints); None: no limit."""
         return self.speed_limit_at(sys.maxsize, self.steps)
 
     @property

@@ -41,6 +41,8 @@ class EpisodeRecord:
     # simulator steps of the scripted lead-in before the agent took over (random_start):
     # not in ``length`` or the run's step budget
     lead_in_steps: int = 0
+    # the rev limiter the episode drove under (``RunConfig.speed_limit_kmh``); None: none
+    speed_limit_kmh: float | None = None
 
 
 class LeadInSteps(NamedTuple):

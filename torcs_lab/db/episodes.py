@@ -27,7 +27,7 @@ if TYPE_CHECKING:  # pragma: no cover
 EPISODE_COLUMNS: tuple[str, ...] = (
     "run_id", "index", "global_step", "track", "episode_return", "length", "termination",
     "distance_m", "laps", "best_lap_s", "mean_speed_kmh", "damage", "wall_s",
-    "reward_weights", "created", "lead_in_steps",
+    "reward_weights", "created", "lead_in_steps", "speed_limit_kmh",
 )
 """The columns of ``episodes_frame`` (``index`` is the episode's 0-based number)."""
 
@@ -115,6 +115,7 @@ def record_episode(db: SessionOrEngine, run_id: int, ep: EpisodeRecord) -> None:
             wall_s=float(ep.wall_s),
             reward_weights={k: float(v) for k, v in ep.reward_weights.items()},
             lead_in_steps=int(ep.lead_in_steps),
+            speed_limit_kmh=None if ep.speed_limit_kmh is None else float(ep.speed_limit_kmh),
         ))
         s.flush()
         if replaced.rowcount:  # type: ignore[attr-defined]

@@ -129,6 +129,9 @@ class Episode(Base):
     # the scripted lead-in's simulator steps before the agent drove (random_start); NULL:
     # recorded before migration 0007
     lead_in_steps: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    # the rev limiter the episode drove under (km/h; RunConfig.speed_limit_kmh); NULL: no
+    # limit, or recorded before migration 0008
+    speed_limit_kmh: Mapped[float | None] = mapped_column(Float, nullable=True)
 
 
 class Evaluation(Base):

@@ -8,8 +8,10 @@ One run = the run's resolved ``RunConfig`` + a ``DDPGAgent`` + a ``TorcsEnv``:
   the car along the lap (``torcs_lab.training.lead_in``): simulator steps only, not the
   episode's, the budget's or the replay's;
 - with ``config.speed_limit_kmh`` the env's rev limiter is set at each episode's start to
-  the schedule's value for that episode and step (kept in the trainer state: the periodic
-  evaluations and the checkpoints' agent files drive with the last episode's limit);
+  the schedule's value for that episode and step, or to the limit earned so far
+  (``torcs_lab.training.speed_limit``); it is kept in the trainer state (the periodic
+  evaluations and the checkpoints' agent files drive with the last episode's limit) and
+  with each episode's record;
 - the episode is cut at ``config.episode.limit(k)`` steps (``truncated``: the
   agent bootstraps from the last state), or ends early (``terminated``) by
   ``config.termination`` (turned away from the track axis, off road, no progress)
@@ -74,6 +76,7 @@ from torcs_lab.training.parts import (
 )
 from torcs_lab.training.periodic import PeriodicEvaluator
 from torcs_lab.training.reward import episode_reward
+from torcs_lab.training.speed_limit import SpeedLimit
 from torcs_lab.training.termination import (
     ENV_ERROR,
     RACE_END,
@@ -233,7 +236,7 @@ class DDPGTrainer:
         agent.mirror = make_mirror(config, builder)
         noise_sd = config.observation_noise
         lr_decays = config.agent.lr_decay_to != 1.0
-        limited = config.speed_limit_kmh is not None
+        speed_limit = SpeedLimit(config)
 
         def sensed(obs: dict[str, Any]) -> np.ndarray:
             x = builder.build(obs)
@@ -267,9 +270,8 @@ class DDPGTrainer:
                 start = self._snapshot(agent, state, rng, recent, limit)
                 track = config.tracks[int(rng.integers(len(config.tracks)))]
                 reward_fn = episode_reward(config, k, state.global_step)
-                if limited:  # the episode's speed limit (its lead-in and warm-up drive it too)
-                    state.speed_limit_kmh = config.speed_limit_at(k, state.global_step)
-                    env.speed_limit_kmh = state.speed_limit_kmh
+                if speed_limit.limited:  # the episode's (its lead-in and warm-up drive it too)
+                    env.speed_limit_kmh = speed_limit.episode_start(state, k, state.global_step)
                 weights = reward_fn.weights
                 t0 = time.monotonic()
                 first_step = state.global_step
@@ -403,8 +405,10 @@ class DDPGTrainer:
                     wall_s=stats.loop_end - t0,
                     reward_weights=weights.as_dict(),
                     lead_in_steps=lead_in_steps,
+                    speed_limit_kmh=state.speed_limit_kmh,
                 )
                 ctx.record_episode(record)
+                speed_limit.after_episode(state, record)
                 recent.append(record.episode_return)
                 state.recent_returns = list(recent)
                 state.episode += 1
