@@ -33,6 +33,7 @@ def _same_reads(direct: DirectReader, orm: EngineReads) -> int:
                 orm.returns_downsampled(info.id, buckets))
         assert direct.best_laps(info.id) == orm.best_laps(info.id)
         assert direct.lead_in_steps(info.id) == orm.lead_in_steps(info.id)
+        assert direct.speed_limits(info.id) == orm.speed_limits(info.id)
         assert direct.evaluations_of(info.id) == orm.evaluations_of(info.id)
         for track in [*info.config_data["tracks"], *info.config_data["eval_tracks"]]:
             for car in (info.config_data["car"], None):

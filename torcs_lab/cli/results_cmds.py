@@ -140,6 +140,13 @@ def show_cmd(
             console.print(f"{head}{lead.steps:,} simulator steps in {lead.episodes:,} "
                           "episodes, outside the step budget"
                           + (f"; {unknown}" if lead.unknown else ""))
+    limits = _speed_limits(reads, i)
+    if limits:
+        shown = [f"{_kmh(v)} from step {at:,}" for at, v in limits]
+        if len(shown) > SPEED_LIMIT_CHANGES_SHOWN:  # an earned limit may change often
+            n = SPEED_LIMIT_CHANGES_SHOWN // 2
+            shown = [*shown[:n], f"... ({len(shown) - 2 * n} more changes)", *shown[-n:]]
+        console.print(f"speed limit ({_limit_kind(i.config_data)}): " + ", ".join(shown))
     for track, lap in s.best_laps.items():
         ratio = s.baseline_ratio.get(track)
         extra = f" ({ratio[1]:.2f}x {ratio[0]})" if ratio else ""
@@ -155,11 +162,45 @@ def show_cmd(
     console.print_json(json.dumps(i.config_data))
 
 
+SPEED_LIMIT_CHANGES_SHOWN = 12
+"""``show`` prints a run's first and last this many / 2 speed-limit changes."""
+
+
+def _kmh(v: float | None) -> str:
+    return "none" if v is None else f"{v:g} km/h"
+
+
+def _limit_kind(config: dict[str, Any]) -> str:
+    limit = config.get("speed_limit_kmh")
+    return limit.get("kind", "schedule") if isinstance(limit, dict) else "constant"
+
+
+def _speed_limits(reads: Any, info: Any) -> list[tuple[int, float | None]]:
+    """A limited run's speed limit as it changed, ``(global_step, km/h)``: as its episodes
+    recorded it, or from its schedule for episodes recorded before they did (migration
+    0008); [] for a run without a limit."""
+    if info.config_data.get("speed_limit_kmh") is None:
+        return []
+    from torcs_lab.common.summaries import limit_changes
+
+    rows = reads.speed_limits(info.id)
+    if any(v is None for _, _, v in rows):
+        from torcs_lab.common.config import EarnedSpeedLimit, RunConfig
+
+        config = RunConfig.model_validate(info.config_data)
+        if not isinstance(config.speed_limit_kmh, EarnedSpeedLimit):  # (earned: unknowable)
+            rows = [(k, at, config.speed_limit_at(k, at) if v is None else v)
+                    for k, at, v in rows]
+    return limit_changes([(at, v) for _, at, v in rows if v is not None])
+
+
 def _print_periodic_evaluations(reads: Any, info: Any) -> None:
-    """One line per evaluation point: tracks lapped and metres before leaving the road."""
+    """One line per evaluation point: tracks lapped and metres before leaving the road
+    (and the speed limit it drove under, for a run with one)."""
     evals = [e for e in reads.evaluations_of(info.id) if e.step is not None]
     if not evals:
         return
+    limits = _speed_limits(reads, info)
     config = info.config_data  # (eval_tracks, tracks, eval_laps: in every stored config)
     held, train = set(config["eval_tracks"]), set(config["tracks"])
     console.print("[bold]evaluations during training[/bold] (deterministic policy, "
@@ -172,6 +213,9 @@ def _print_periodic_evaluations(reads: Any, info: Any) -> None:
                 lapped = sum(e.laps >= 1 for e in at)
                 mean_m = sum(e.distance_before_offroad_m for e in at) / len(at)
                 parts.append(f"{name} {lapped}/{len(at)} lapped, {metres(mean_m)} m")
+        under = [v for at, v in limits if at < step]  # the last training episode's limit
+        if under:
+            parts.append(f"under {_kmh(under[-1])}")
         console.print(f"  step {step:>9,}: " + "; ".join(parts))
 
 

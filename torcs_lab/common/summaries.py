@@ -18,3 +18,14 @@ def evaluation_score(laps: Sequence[int], distances_m: Sequence[float]) -> tuple
     only, so its held-out results stay a test."""
     n = len(distances_m)
     return (sum(1 for x in laps if x >= 1), sum(distances_m) / n if n else 0.0)
+
+def limit_changes(rows: Sequence[tuple[int, float | None]]) -> list[tuple[int, float | None]]:
+    """A run's speed limit as it changed: of ``(global_step, km/h)`` rows in episode order,
+    the first and each whose limit differs from the row before's (``show`` prints them, and
+    the limit each periodic evaluation drove under: the last change before its step)."""
+    out: list[tuple[int, float | None]] = []
+    for step, limit in rows:
+        value = None if limit is None else float(limit)
+        if not out or out[-1][1] != value:
+            out.append((int(step), value))
+    return out

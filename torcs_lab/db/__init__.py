@@ -23,6 +23,7 @@ _WHERE = {
     "EPISODE_COLUMNS": "torcs_lab.db.episodes",
     "episode_count": "torcs_lab.db.episodes",
     "lead_in_steps": "torcs_lab.db.episodes",
+    "speed_limits": "torcs_lab.db.episodes",
     "episodes_frame": "torcs_lab.db.episodes",
     "evaluations_frame": "torcs_lab.db.results",
     "evaluations_of": "torcs_lab.db.results",

@@ -170,6 +170,12 @@ class DirectReader:
             run_id)[0]
         return LeadInSteps(int(total), int(episodes), int(unknown))
 
+    def speed_limits(self, run_id: int) -> list[tuple[int, int, float | None]]:
+        """As ``torcs_lab.db.speed_limits``."""
+        return [(int(k), int(at), None if v is None else float(v)) for k, at, v in self._rows(
+            "SELECT episode_index, global_step, speed_limit_kmh FROM episodes "
+            "WHERE run_id = ? ORDER BY episode_index", run_id)]
+
     def best_baseline_lap(self, track: str, car: str | None = None) -> tuple[str, float] | None:
         """As ``torcs_lab.db.best_baseline_lap`` (ties: the newest row, as there)."""
         sql = "SELECT driver, best_lap_s FROM baselines WHERE best_lap_s IS NOT NULL"
@@ -230,6 +236,11 @@ class EngineReads:
         from torcs_lab.db.episodes import lead_in_steps
 
         return lead_in_steps(self.db, run_id)
+
+    def speed_limits(self, run_id: int) -> list[tuple[int, int, float | None]]:
+        from torcs_lab.db.episodes import speed_limits
+
+        return speed_limits(self.db, run_id)
 
     def best_baseline_lap(self, track: str, car: str | None = None) -> tuple[str, float] | None:
         from torcs_lab.db.results import best_baseline_lap

@@ -44,6 +44,15 @@ def lead_in_steps(db: SessionOrEngine, run_id: int) -> LeadInSteps:
     return LeadInSteps(int(total), int(episodes), int(unknown))
 
 
+def speed_limits(db: SessionOrEngine, run_id: int) -> list[tuple[int, int, float | None]]:
+    """Run ``run_id``'s episodes as ``(index, global_step, speed limit km/h)``, in order
+    (None: no limit, or not recorded: before migration 0008)."""
+    with session_for(db) as s:
+        rows = s.execute(select(Episode.index, Episode.global_step, Episode.speed_limit_kmh)
+                         .where(Episode.run_id == run_id).order_by(Episode.index)).all()
+    return [(int(k), int(at), None if v is None else float(v)) for k, at, v in rows]
+
+
 def episode_count(db: SessionOrEngine, run_id: int) -> int:
     with session_for(db) as s:
         return int(s.scalar(select(func.count()).where(Episode.run_id == run_id)) or 0)
