@@ -256,6 +256,12 @@ torcs-lab report --experiment beyond --steps 300000 -v unscaled-5step-invert-ran
   -v unscaled-5step-invert-random-start-rising-speed-limit \
   -v unscaled-5step-invert-random-start-gamma-995 --name beyond-speed-limit --db "$DB" \
   --out-dir results/beyond
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-slow-speed-limit --seeds 0,1,2 \
+  --workers 3 --db "$DB"
+for pick in final train-best train-fastest; do
+  torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start-slow-speed-limit \
+    --seeds 0,1,2 --pick "$pick" --db "$DB"
+done
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
