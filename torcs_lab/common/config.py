@@ -144,6 +144,8 @@ class EarnedSpeedLimit(_Strict):
     it passed 100 km/h and the schedule kept raising it (results/README.md); here a seed
     that crashes at a speed stays below it until it drives there, and a seed that drives
     far below the limit (it has not used the one it has) does not get a higher one.
+    A budget change (``scaled_to``) leaves it as it is: it counts episodes, not a share of
+    the run.
     """
 
     kind: Literal["earned"]
