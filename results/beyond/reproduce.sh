@@ -262,6 +262,13 @@ for pick in final train-best train-fastest; do
   torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start-slow-speed-limit \
     --seeds 0,1,2 --pick "$pick" --db "$DB"
 done
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-earned-speed-limit \
+  --seeds 0,1,2 --workers 3 --db "$DB"
+for pick in final train-best train-fastest; do
+  torcs-lab scorecard beyond --steps 300000 \
+    -v unscaled-5step-invert-random-start-earned-speed-limit --seeds 0,1,2 --pick "$pick" \
+    --db "$DB"
+done
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
