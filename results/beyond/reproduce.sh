@@ -269,6 +269,17 @@ for pick in final train-best train-fastest; do
     -v unscaled-5step-invert-random-start-earned-speed-limit --seeds 0,1,2 --pick "$pick" \
     --db "$DB"
 done
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-noise-floor \
+  --seeds 0,1,2 --workers 3 --db "$DB"
+for pick in final train-best train-fastest; do
+  torcs-lab scorecard beyond --steps 300000 \
+    -v unscaled-5step-invert-random-start-gamma-985-noise-floor --seeds 0,1,2 --pick "$pick" \
+    --db "$DB"
+done
+torcs-lab export-agent run177 --checkpoint latest --db "$DB" \
+  -o results/beyond/gamma-985-noise-floor-s2.agent.pt
+torcs-lab drive --agent results/beyond/gamma-985-noise-floor-s2.agent.pt --track "$UNNAMED" \
+  --json --db "$DB" > results/beyond/gamma-985-noise-floor-s2-unnamed-road-tracks.jsonl
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
