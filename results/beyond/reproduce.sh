@@ -280,6 +280,20 @@ torcs-lab export-agent run177 --checkpoint latest --db "$DB" \
   -o results/beyond/gamma-985-noise-floor-s2.agent.pt
 torcs-lab drive --agent results/beyond/gamma-985-noise-floor-s2.agent.pt --track "$UNNAMED" \
   --json --db "$DB" > results/beyond/gamma-985-noise-floor-s2-unnamed-road-tracks.jsonl
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-delayed-smoothed \
+  --seeds 0,1,2 --workers 3 --db "$DB"
+for pick in final train-best train-fastest; do
+  torcs-lab scorecard beyond --steps 300000 \
+    -v unscaled-5step-invert-random-start-gamma-985-delayed-smoothed --seeds 0,1,2 \
+    --pick "$pick" --db "$DB"
+done
+torcs-lab report --experiment beyond --steps 300000 -v unscaled-5step-invert-random-start \
+  -v unscaled-5step-invert-random-start-slow-speed-limit \
+  -v unscaled-5step-invert-random-start-earned-speed-limit \
+  -v unscaled-5step-invert-random-start-gamma-985 \
+  -v unscaled-5step-invert-random-start-gamma-985-noise-floor \
+  -v unscaled-5step-invert-random-start-gamma-985-delayed-smoothed --name beyond-late-arc \
+  --db "$DB" --out-dir results/beyond
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
