@@ -10,6 +10,14 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 DB=sqlite:///results/beyond/torcs-lab.db
 run() { torcs-lab run beyond "$@" --steps 150000 --workers 1 --resume --db "$DB"; }
+# the three picks' scorecards of variants at 300,000 steps: picks SEEDS -v VARIANT ...
+picks() {
+  local seeds=$1
+  shift
+  for pick in final train-best train-fastest; do
+    torcs-lab scorecard beyond --steps 300000 "$@" --seeds "$seeds" --pick "$pick" --db "$DB"
+  done
+}
 # 2026-12-15
 run --variant recipe --seeds 0,1,2
 for v in no-early-end crash-cost td3 brake-noise no-reward-scale; do run --variant "$v" --seeds 0; done
@@ -227,11 +235,7 @@ for pick in final train-best train-fastest; do
 done
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-rising-speed-limit \
   --seeds 0,1,2 --workers 3 --db "$DB"
-for pick in final train-best train-fastest; do
-  torcs-lab scorecard beyond --steps 300000 \
-    -v unscaled-5step-invert-random-start-rising-speed-limit --seeds 0,1,2 --pick "$pick" \
-    --db "$DB"
-done
+picks 0,1,2 -v unscaled-5step-invert-random-start-rising-speed-limit
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-rising-speed-limit \
   --seeds 3,4,5 --workers 3 --db "$DB"
 for pick in final train-best train-fastest; do
@@ -248,45 +252,27 @@ for spec in run160:rising-speed-limit-s0 run161:rising-speed-limit-s1 \
 done
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-995 --seeds 0,1,2 \
   --workers 3 --db "$DB"
-for pick in final train-best train-fastest; do
-  torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start-gamma-995 \
-    --seeds 0,1,2 --pick "$pick" --db "$DB"
-done
+picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-995
 torcs-lab report --experiment beyond --steps 300000 -v unscaled-5step-invert-random-start \
   -v unscaled-5step-invert-random-start-rising-speed-limit \
   -v unscaled-5step-invert-random-start-gamma-995 --name beyond-speed-limit --db "$DB" \
   --out-dir results/beyond
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-slow-speed-limit --seeds 0,1,2 \
   --workers 3 --db "$DB"
-for pick in final train-best train-fastest; do
-  torcs-lab scorecard beyond --steps 300000 -v unscaled-5step-invert-random-start-slow-speed-limit \
-    --seeds 0,1,2 --pick "$pick" --db "$DB"
-done
+picks 0,1,2 -v unscaled-5step-invert-random-start-slow-speed-limit
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-earned-speed-limit \
   --seeds 0,1,2 --workers 3 --db "$DB"
-for pick in final train-best train-fastest; do
-  torcs-lab scorecard beyond --steps 300000 \
-    -v unscaled-5step-invert-random-start-earned-speed-limit --seeds 0,1,2 --pick "$pick" \
-    --db "$DB"
-done
+picks 0,1,2 -v unscaled-5step-invert-random-start-earned-speed-limit
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-noise-floor \
   --seeds 0,1,2 --workers 3 --db "$DB"
-for pick in final train-best train-fastest; do
-  torcs-lab scorecard beyond --steps 300000 \
-    -v unscaled-5step-invert-random-start-gamma-985-noise-floor --seeds 0,1,2 --pick "$pick" \
-    --db "$DB"
-done
+picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-985-noise-floor
 torcs-lab export-agent run177 --checkpoint latest --db "$DB" \
   -o results/beyond/gamma-985-noise-floor-s2.agent.pt
 torcs-lab drive --agent results/beyond/gamma-985-noise-floor-s2.agent.pt --track "$UNNAMED" \
   --json --db "$DB" > results/beyond/gamma-985-noise-floor-s2-unnamed-road-tracks.jsonl
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-delayed-smoothed \
   --seeds 0,1,2 --workers 3 --db "$DB"
-for pick in final train-best train-fastest; do
-  torcs-lab scorecard beyond --steps 300000 \
-    -v unscaled-5step-invert-random-start-gamma-985-delayed-smoothed --seeds 0,1,2 \
-    --pick "$pick" --db "$DB"
-done
+picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-985-delayed-smoothed
 torcs-lab report --experiment beyond --steps 300000 -v unscaled-5step-invert-random-start \
   -v unscaled-5step-invert-random-start-slow-speed-limit \
   -v unscaled-5step-invert-random-start-earned-speed-limit \

@@ -153,7 +153,7 @@ def show_cmd(
         console.print(f"best lap {track}: {lap:.2f} s{extra}")
     if s.returns:
         console.print(f"returns  {sparkline(s.returns)}")
-    _print_periodic_evaluations(reads, i)
+    _print_periodic_evaluations(reads, i, limits)
     if i.error:
         console.print(f"[red]error:[/red] {i.error}", highlight=False)
     # the config as stored when the run was queued (every knob resolved then; knobs added
@@ -194,13 +194,13 @@ def _speed_limits(reads: Any, info: Any) -> list[tuple[int, float | None]]:
     return limit_changes([(at, v) for _, at, v in rows if v is not None])
 
 
-def _print_periodic_evaluations(reads: Any, info: Any) -> None:
+def _print_periodic_evaluations(reads: Any, info: Any,
+                                limits: list[tuple[int, float | None]]) -> None:
     """One line per evaluation point: tracks lapped and metres before leaving the road
-    (and the speed limit it drove under, for a run with one)."""
+    (and the speed limit it drove under, from the run's ``limits`` changes: ``_speed_limits``)."""
     evals = [e for e in reads.evaluations_of(info.id) if e.step is not None]
     if not evals:
         return
-    limits = _speed_limits(reads, info)
     config = info.config_data  # (eval_tracks, tracks, eval_laps: in every stored config)
     held, train = set(config["eval_tracks"]), set(config["tracks"])
     console.print("[bold]evaluations during training[/bold] (deterministic policy, "

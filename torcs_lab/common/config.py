@@ -138,7 +138,7 @@ class EarnedSpeedLimit(_Strict):
     its episodes ended off the road (or turned across it: a crash,
     ``training.speed_limit.CRASHES``), driven at a mean speed of at least
     ``min_speed_share`` of the limit, raises it by ``step_kmh`` (to ``max`` at most); a
-    block with at least ``lower_above`` of them off the road lowers it by ``step_kmh`` (to
+    block with at least ``lower_above`` of them crashed lowers it by ``step_kmh`` (to
     ``start`` at least); any other block holds it. Each judgement starts a new block.
     Why: under a fixed schedule four seeds of six rode the limit into crashes as soon as
     it passed 100 km/h and the schedule kept raising it (results/README.md); here a seed
@@ -165,13 +165,13 @@ class EarnedSpeedLimit(_Strict):
         if self.lower_above <= self.raise_below:
             raise ValueError(f"lower_above = {self.lower_above!r} must be above raise_below "
                              f"= {self.raise_below!r} (shares of a block's episodes that "
-                             "ended off the road)")
+                             "crashed)")
         return self
 
-    def judge(self, limit: float, off_road: int, episodes: int, mean_speed_kmh: float) -> float:
-        """The limit after a block of ``episodes`` episodes under ``limit``, ``off_road`` of
-        them ended off the road, at a mean speed of ``mean_speed_kmh``."""
-        share = off_road / episodes
+    def judge(self, limit: float, crashes: int, episodes: int, mean_speed_kmh: float) -> float:
+        """The limit after a block of ``episodes`` episodes under ``limit``, ``crashes`` of
+        them crashed, at a mean speed of ``mean_speed_kmh``."""
+        share = crashes / episodes
         if share <= self.raise_below and mean_speed_kmh >= self.min_speed_share * limit:
             return min(limit + self.step_kmh, self.max)
         if share >= self.lower_above:

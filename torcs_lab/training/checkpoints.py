@@ -97,9 +97,9 @@ class TrainerState:
     speed_limit_kmh: float | None = None  # the last training episode's (None: no limit,
     # or a state written before the speed limit existed)
     # an earned speed limit's open block (``training.speed_limit``): episodes driven under
-    # the current limit since it was last judged, how many ended off the road, their speeds
+    # the current limit since it was last judged, how many crashed, their speeds
     limit_block_episodes: int = 0
-    limit_block_off_road: int = 0
+    limit_block_crashes: int = 0
     limit_block_speed_sum: float = 0.0
 
     def copy(self) -> TrainerState:

@@ -47,12 +47,12 @@ class SpeedLimit:
         if rule is None or state.speed_limit_kmh is None or record.termination == ENV_ERROR:
             return  # (a simulator failure says nothing of the driver)
         state.limit_block_episodes += 1
-        state.limit_block_off_road += int(record.termination in CRASHES)
+        state.limit_block_crashes += int(record.termination in CRASHES)
         state.limit_block_speed_sum += float(record.mean_speed_kmh)
         n = state.limit_block_episodes
         if n < rule.episodes:
             return
-        state.speed_limit_kmh = rule.judge(state.speed_limit_kmh, state.limit_block_off_road,
+        state.speed_limit_kmh = rule.judge(state.speed_limit_kmh, state.limit_block_crashes,
                                            n, state.limit_block_speed_sum / n)
-        state.limit_block_episodes = state.limit_block_off_road = 0
+        state.limit_block_episodes = state.limit_block_crashes = 0
         state.limit_block_speed_sum = 0.0
