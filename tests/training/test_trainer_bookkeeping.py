@@ -78,13 +78,18 @@ TD3_AGENT = {"warmup_steps": 50, "buffer_size": 2000, "actor_hidden": [32, 32],
              "target_noise": 0.2}
 
 
+CRASH_REPLAY_AGENT = {"warmup_steps": 50, "buffer_size": 2000, "actor_hidden": [32, 32],
+                      "critic_hidden": [32, 32],
+                      "crash_replay": {"share": 0.25, "window": 10, "size": 100}}
+
+
 LR_DECAY_AGENT = {"warmup_steps": 50, "buffer_size": 2000, "actor_hidden": [32, 32],
                   "critic_hidden": [32, 32], "lr_decay_to": 0.1}
 
 
 @pytest.mark.parametrize("agent", ["ddpg", "td3", "noisy-sensors", "lr-decay", "mirrored",
                                    "random-start", "critic-norm", "speed-limit",
-                                   "earned-speed-limit"])
+                                   "earned-speed-limit", "crash-replay"])
 def test_stop_then_resume_continues_identically(tmp_path: Path, agent: str) -> None:
     cfg = {"ddpg": _config, "td3": lambda: _config(agent=TD3_AGENT),
            "noisy-sensors": lambda: _config(observation_noise=0.05),
@@ -96,7 +101,10 @@ def test_stop_then_resume_continues_identically(tmp_path: Path, agent: str) -> N
            "speed-limit": lambda: _config(speed_limit_kmh=SPEED_LIMIT),
            # blocks of 2 episodes: the stop after 3 leaves one open in the checkpoint
            "earned-speed-limit": lambda: _config(speed_limit_kmh=EARNED_LIMIT,
-                                                 termination={"off_road": True})}[agent]()
+                                                 termination={"off_road": True}),
+           # the stand-in's heading drifts past 3 degrees: episodes end turned
+           "crash-replay": lambda: _config(agent=CRASH_REPLAY_AGENT,
+                                           termination={"turned_deg": 3.0})}[agent]()
     whole = LocalRunContext(checkpoint_dir=tmp_path / "whole")
     _trainer().train(cfg, whole)
 
@@ -122,6 +130,8 @@ def test_stop_then_resume_continues_identically(tmp_path: Path, agent: str) -> N
     assert ckpt.load_state(part).speed_limit_kmh == ckpt.load_state(tmp_path / "whole") \
         .speed_limit_kmh
     assert [e.speed_limit_kmh for e in both] == [e.speed_limit_kmh for e in whole.episodes]
+    if agent == "crash-replay":  # the resumed part drew on crashes kept before the stop
+        assert "turned" in {e.termination for e in first.episodes}
 
 
 SPEED_LIMIT = {"kind": "stepwise", "per": "step", "steps": [[0, 20.0], [200, 30.0], [350, 40.0]]}

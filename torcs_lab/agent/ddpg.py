@@ -248,8 +248,12 @@ class DDPGAgent:
                 [t for t in self.actor.state_dict(keep_vars=True).values()
                  if t.is_floating_point()])
 
-        self.buffer = ReplayBuffer(cfg.buffer_size, self.obs_dim, self.action_dim,
-                                   cfg.batch_size, self.device)
+        crash = cfg.crash_replay
+        self.buffer = ReplayBuffer(
+            cfg.buffer_size, self.obs_dim, self.action_dim, cfg.batch_size, self.device,
+            crash_rows=crash.size if crash else 0,
+            crash_draw=crash.rows(cfg.batch_size) if crash else 0)
+        self._episode_rows = 0  # rows stored since the episode began (the crash memory's)
         self._in_flight = False  # an update(background=True) not yet settled
         self.last_losses: dict[str, float] | None = None  # what that update returned
         self.total_steps = 0
@@ -332,6 +336,7 @@ class DDPGAgent:
         e.g. lost to a simulator error)."""
         self.settle()
         self._pending.clear()
+        self._episode_rows = 0
         if self.noise is not None:
             self.noise.reset()
         if self.param_noise is not None:
@@ -352,16 +357,22 @@ class DDPGAgent:
         n = self.config.n_step
         if n == 1:
             self._store(obs, a, float(reward), next_obs, bool(terminated), bool(truncated))
-            return
-        pending = self._pending
-        pending.append((np.array(obs, dtype=np.float32), a, float(reward)))
-        if terminated:  # nothing to bootstrap from: every pending row ends here
-            while pending:
-                self._store_pending(next_obs, terminated=True, truncated=False)
-        elif len(pending) == n:
-            self._store_pending(next_obs, terminated=False, truncated=bool(truncated))
-        if truncated:
-            pending.clear()  # rows with fewer than n rewards would need gamma ** k
+        else:
+            pending = self._pending
+            pending.append((np.array(obs, dtype=np.float32), a, float(reward)))
+            if terminated:  # nothing to bootstrap from: every pending row ends here
+                while pending:
+                    self._store_pending(next_obs, terminated=True, truncated=False)
+            elif len(pending) == n:
+                self._store_pending(next_obs, terminated=False, truncated=bool(truncated))
+            if truncated:
+                pending.clear()  # rows with fewer than n rewards would need gamma ** k
+        crash = self.config.crash_replay
+        if terminated and crash is not None:
+            per_step = 1 if self.mirror is None else 2
+            self.buffer.remember_last(min(self._episode_rows, crash.window * per_step))
+        if terminated or truncated:
+            self._episode_rows = 0
 
     def _store_pending(self, next_obs: np.ndarray, *, terminated: bool,
                        truncated: bool) -> None:
@@ -379,6 +390,7 @@ class DDPGAgent:
         of Ganesh et al. and the road are the same mirror-wise: the row is a transition of
         the mirrored track)."""
         self.buffer.add(obs, action, ret, next_obs, terminated, truncated)
+        self._episode_rows += 1 if self.mirror is None else 2
         if self.mirror is not None:
             m = self.mirror
             self.buffer.add(m.obs(obs), m.action(action), ret, m.obs(next_obs), terminated,
@@ -663,10 +675,16 @@ class DDPGAgent:
         buf = self.buffer
         n = min(int(rows_ahead), buf.capacity)
         idx = (buf.pos + np.arange(n)) % buf.capacity
+        if buf.crash_capacity:  # a crash in those steps writes its window there
+            m = min(int(rows_ahead), buf.crash_capacity)
+            idx = np.concatenate([idx, buf.capacity + (buf.crash_pos + np.arange(m))
+                                  % buf.crash_capacity])
         return {
             "state": copy.deepcopy(self.state_dict(include_replay=False)),
             "replay_pos": buf.pos,
             "replay_size": buf.size,
+            "crash_pos": buf.crash_pos,
+            "crash_size": buf.crash_size,
             "replay_idx": idx,
             "replay_rows": {k: v[idx].copy() for k, v in buf._np.items()},
         }
@@ -682,6 +700,9 @@ class DDPGAgent:
             buf._np[k][snap["replay_idx"]] = rows
         buf.pos = int(snap["replay_pos"])
         buf.size = int(snap["replay_size"])
+        buf.crash_pos = int(snap["crash_pos"])
+        buf.crash_size = int(snap["crash_size"])
+        self._episode_rows = 0
 
     def load_state_dict(self, st: dict[str, Any]) -> None:
         """Restore from ``state_dict`` output (networks must have the same shapes)."""

@@ -4,6 +4,12 @@ Rows live in numpy arrays (a row write per env step is ~1 us) that share memory 
 tensors, so sampling is ``randint`` + ``index_select(out=...)`` into preallocated batch
 tensors: no allocation per update. ``terminated`` (a real end: crash, turned around) and
 ``truncated`` (time limit) are stored separately; only ``terminated`` stops bootstrapping.
+
+With a crash memory (``crash_rows`` > 0, ``AgentConfig.crash_replay``) the arrays hold a
+second ring after the ordinary one: ``remember_last`` copies the newest rows there (the
+agent calls it when an episode ends terminated) and ``crash_draw`` rows of each minibatch
+come from it. Both rings live in the same arrays, so a consumer that gathers rows itself
+(the native update) needs nothing new.
 """
 
 from __future__ import annotations
@@ -54,22 +60,33 @@ class ReplayBuffer:
     """Ring buffer of ``capacity`` transitions with uniform sampling."""
 
     def __init__(self, capacity: int, obs_dim: int, action_dim: int, batch_size: int,
-                 device: torch.device | str = "cpu") -> None:
+                 device: torch.device | str = "cpu", crash_rows: int = 0,
+                 crash_draw: int = 0) -> None:
         if capacity <= 0:
             raise ValueError(f"replay capacity = {capacity}: must be > 0")
+        if crash_rows < 0 or not 0 <= crash_draw < batch_size or (crash_draw > 0) != (
+                crash_rows > 0):
+            raise ValueError(f"crash memory of {crash_rows} rows drawing {crash_draw} of "
+                             f"{batch_size}: both > 0 (fewer than the batch) or both 0")
         self.capacity = int(capacity)
+        self.crash_capacity = int(crash_rows)
+        self.crash_draw = int(crash_draw)
+        self.crash_pos = 0
+        self.crash_size = 0
         self.obs_dim = int(obs_dim)
         self.action_dim = int(action_dim)
         self.batch_size = int(batch_size)
         self.device = torch.device(device)
         widths = {"obs": obs_dim, "action": action_dim, "reward": 1, "next_obs": obs_dim,
                   "terminated": 1, "truncated": 1}
-        self._np = {k: np.zeros((self.capacity, w), dtype=np.float32) for k, w in widths.items()}
+        rows = self.capacity + self.crash_capacity
+        self._np = {k: np.zeros((rows, w), dtype=np.float32) for k, w in widths.items()}
         self._t = {k: torch.from_numpy(v) for k, v in self._np.items()}
         pin = self.device.type == "cuda"
         self._out = {k: torch.empty((self.batch_size, w), dtype=torch.float32, pin_memory=pin)
                      for k, w in widths.items()}
         self._idx = torch.empty(self.batch_size, dtype=torch.int64)
+        self._crash_idx = torch.empty(self.crash_draw, dtype=torch.int64)
         self.pos = 0
         self.size = 0
 
@@ -89,6 +106,19 @@ class ReplayBuffer:
         self.pos = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
+    def remember_last(self, n: int) -> None:
+        """Copy the newest ``n`` rows of the ordinary ring (at most what it holds) into the
+        crash memory, oldest first; a no-op without one."""
+        n = min(int(n), self.size, self.crash_capacity)
+        if n <= 0:
+            return
+        src = (self.pos - n + np.arange(n)) % self.capacity
+        dst = self.capacity + (self.crash_pos + np.arange(n)) % self.crash_capacity
+        for arr in self._np.values():
+            arr[dst] = arr[src]
+        self.crash_pos = (self.crash_pos + n) % self.crash_capacity
+        self.crash_size = min(self.crash_size + n, self.crash_capacity)
+
     def sample(self, generator: torch.Generator) -> Batch:
         """A uniform minibatch of ``batch_size`` rows (with replacement)."""
         self.sample_indices(generator)
@@ -99,10 +129,20 @@ class ReplayBuffer:
         return Batch(**self._out)
 
     def sample_indices(self, generator: torch.Generator) -> torch.Tensor:
-        """The row indices ``sample`` would copy out (the same draw from ``generator``)."""
+        """The row indices ``sample`` would copy out (the same draw from ``generator``):
+        uniform over the ordinary ring, and once the crash memory holds rows, its
+        ``crash_draw`` last ones uniform over that."""
         if self.size == 0:
             raise RuntimeError("cannot sample from an empty replay buffer")
-        return torch.randint(0, self.size, (self.batch_size,), generator=generator, out=self._idx)
+        if self.crash_size == 0:
+            return torch.randint(0, self.size, (self.batch_size,), generator=generator,
+                                 out=self._idx)
+        k = self.crash_draw
+        torch.randint(0, self.size, (self.batch_size - k,), generator=generator,
+                      out=self._idx[:-k])
+        torch.randint(0, self.crash_size, (k,), generator=generator, out=self._crash_idx)
+        torch.add(self._crash_idx, self.capacity, out=self._idx[-k:])
+        return self._idx
 
     def storage(self) -> tuple[torch.Tensor, ...]:
         """The whole (capacity, width) CPU tensors of obs, action, reward, next_obs and
@@ -117,8 +157,14 @@ class ReplayBuffer:
 
     def state_dict(self) -> dict[str, object]:
         n = self.size
-        return {"capacity": self.capacity, "pos": self.pos, "size": n,
-                **{k: self._t[k][:n].clone() for k in _FIELDS}}
+        out: dict[str, object] = {"capacity": self.capacity, "pos": self.pos, "size": n,
+                                  **{k: self._t[k][:n].clone() for k in _FIELDS}}
+        if self.crash_capacity:
+            lo, hi = self.capacity, self.capacity + self.crash_size
+            out["crash"] = {"capacity": self.crash_capacity, "pos": self.crash_pos,
+                            "size": self.crash_size,
+                            **{k: self._t[k][lo:hi].clone() for k in _FIELDS}}
+        return out
 
     def load_state_dict(self, state: dict[str, object]) -> None:
         if int(state["capacity"]) != self.capacity:  # type: ignore[arg-type]
@@ -131,3 +177,14 @@ class ReplayBuffer:
             self._t[k][:n].copy_(src)
         self.size = n
         self.pos = int(state["pos"])  # type: ignore[arg-type]
+        crash = state.get("crash")
+        capacity = int(crash["capacity"]) if isinstance(crash, dict) else 0
+        if capacity != self.crash_capacity:
+            raise ValueError(f"crash memory of {capacity} rows in checkpoint != "
+                             f"{self.crash_capacity}")
+        if isinstance(crash, dict):
+            m = int(crash["size"])
+            for k in _FIELDS:
+                self._t[k][self.capacity:self.capacity + m].copy_(crash[k])
+            self.crash_size = m
+            self.crash_pos = int(crash["pos"])

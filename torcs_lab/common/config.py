@@ -341,6 +341,31 @@ class NoiseConfig(_Strict):
         return 1.0 - (1.0 - self.floor) * frac
 
 
+class CrashReplay(_Strict):
+    """A replay memory of the moments before each crash, drawn into every minibatch
+    (``AgentConfig.crash_replay``; beyond the paper, off by default).
+
+    When a training episode ends terminated (off the road, turned around, stuck: nothing to
+    bootstrap from), its last ``window`` steps' replay rows are also copied into a second
+    ring of ``size`` rows, which keeps them until newer crashes overwrite them, and
+    ``share`` of each minibatch's rows (rounded, at least one) is drawn uniformly from that
+    ring; the rest uniformly from the ordinary replay, as before. Why: a driver that laps
+    crashes in a few of its episodes, so the rows that price a corner taken too fast are
+    ~0.1 % of a uniform draw, and fewer each time it improves; the critic then values the
+    speeds it no longer sees crash (the beyond runs' late arc into crashes). A uniform draw
+    from a stratum is a fixed, uncorrected bias towards those states (prioritised replay,
+    Schaul et al. 2016, weights its draws by TD error and corrects them; this does neither).
+    """
+
+    share: Annotated[float, Field(gt=0, lt=1)] = 0.25
+    window: Annotated[int, Field(gt=0)] = 20
+    size: Annotated[int, Field(gt=0)] = 20_000
+
+    def rows(self, batch_size: int) -> int:
+        """How many of a ``batch_size`` minibatch's rows come from the crash memory."""
+        return min(max(1, round(self.share * batch_size)), batch_size - 1)
+
+
 class AgentConfig(_Strict):
     """DDPG hyperparameters (paper sections 2-3); the defaults are the paper's.
 
@@ -448,11 +473,14 @@ class AgentConfig(_Strict):
     hold (Ball et al. 2023, "Efficient online reinforcement learning with offline data";
     Nauman et al. 2024 on overestimation and plasticity). Why: the beyond runs' actors speed
     up until they leave the road, as if the critic valued speeds it has not seen crash."""
+    crash_replay: CrashReplay | None = None
+    """Beyond the paper, off by default: the moments before each crash kept in a replay of
+    their own and drawn into every minibatch (:class:`CrashReplay`)."""
 
     _added_fields = frozenset({"twin_critics", "policy_delay", "target_noise",
                                "target_noise_clip", "preact_penalty", "n_step",
                                "inverting_gradients", "lr_decay_to", "actor_average_updates",
-                               "critic_norm"})
+                               "critic_norm", "crash_replay"})
 
     @property
     def td3(self) -> bool:
