@@ -280,6 +280,10 @@ torcs-lab report --experiment beyond --steps 300000 -v unscaled-5step-invert-ran
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor \
   -v unscaled-5step-invert-random-start-gamma-985-delayed-smoothed --name beyond-late-arc \
   --db "$DB" --out-dir results/beyond
+# 2026-12-24 (AMD EPYC Zen 3)
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-noise-floor \
+  --seeds 3,4,5 --workers 3 --db "$DB"
+picks 0,1,2,3,4,5 -v unscaled-5step-invert-random-start-gamma-985-noise-floor
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
