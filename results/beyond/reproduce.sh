@@ -284,6 +284,20 @@ torcs-lab report --experiment beyond --steps 300000 -v unscaled-5step-invert-ran
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-noise-floor \
   --seeds 3,4,5 --workers 3 --db "$DB"
 picks 0,1,2,3,4,5 -v unscaled-5step-invert-random-start-gamma-985-noise-floor
+# 2026-12-24 (AMD EPYC Zen 3): the crash memory on the noise floor's base
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay \
+  --seeds 0,1,2 --workers 3 --db "$DB"
+picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay
+for spec in run184:crash-memory-s0 run185:crash-memory-s1 run186:crash-memory-s2; do
+  torcs-lab export-agent "${spec%%:*}" --checkpoint latest --db "$DB" \
+    -o "results/beyond/${spec##*:}.agent.pt"
+  torcs-lab drive --agent "results/beyond/${spec##*:}.agent.pt" --track "$UNNAMED" --json \
+    --db "$DB" > "results/beyond/${spec##*:}-unnamed-road-tracks.jsonl"
+done
+torcs-lab report --experiment beyond --steps 300000 \
+  -v unscaled-5step-invert-random-start-gamma-985-noise-floor \
+  -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay \
+  --name beyond-crash-memory --db "$DB" --out-dir results/beyond
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
