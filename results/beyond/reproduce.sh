@@ -294,6 +294,15 @@ for spec in run184:crash-memory-s0 run185:crash-memory-s1 run186:crash-memory-s2
   torcs-lab drive --agent "results/beyond/${spec##*:}.agent.pt" --track "$UNNAMED" --json \
     --db "$DB" > "results/beyond/${spec##*:}-unnamed-road-tracks.jsonl"
 done
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay \
+  --seeds 3,4,5 --workers 3 --db "$DB"
+picks 0,1,2,3,4,5 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay
+for spec in run187:crash-memory-s3 run188:crash-memory-s4 run189:crash-memory-s5; do
+  torcs-lab export-agent "${spec%%:*}" --checkpoint latest --db "$DB" \
+    -o "results/beyond/${spec##*:}.agent.pt"
+  torcs-lab drive --agent "results/beyond/${spec##*:}.agent.pt" --track "$UNNAMED" --json \
+    --db "$DB" > "results/beyond/${spec##*:}-unnamed-road-tracks.jsonl"
+done
 torcs-lab report --experiment beyond --steps 300000 \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay \
