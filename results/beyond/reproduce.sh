@@ -303,9 +303,13 @@ for spec in run187:crash-memory-s3 run188:crash-memory-s4 run189:crash-memory-s5
   torcs-lab drive --agent "results/beyond/${spec##*:}.agent.pt" --track "$UNNAMED" --json \
     --db "$DB" > "results/beyond/${spec##*:}-unnamed-road-tracks.jsonl"
 done
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-crash-replay \
+  --seeds 0,1,2 --workers 3 --db "$DB"
+picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-985-crash-replay
 torcs-lab report --experiment beyond --steps 300000 \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay \
+  -v unscaled-5step-invert-random-start-gamma-985-crash-replay \
   --name beyond-crash-memory --db "$DB" --out-dir results/beyond
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
