@@ -18,6 +18,19 @@ picks() {
     torcs-lab scorecard beyond --steps 300000 "$@" --seeds "$seeds" --pick "$pick" --db "$DB"
   done
 }
+# the 11 installed road tracks that no config names
+UNNAMED=alpine-2,brondehach,corkscrew,e-track-1,e-track-2,e-track-4,e-track-6,eroad,g-track-3,ole-road-1,wheel-2
+# agent files and their drives on $UNNAMED: unnamed_drives CHECKPOINT RUN:NAME ...
+unnamed_drives() {
+  local checkpoint=$1 spec
+  shift
+  for spec in "$@"; do
+    torcs-lab export-agent "${spec%%:*}" --checkpoint "$checkpoint" --db "$DB" \
+      -o "results/beyond/${spec##*:}.agent.pt"
+    torcs-lab drive --agent "results/beyond/${spec##*:}.agent.pt" --track "$UNNAMED" --json \
+      --db "$DB" > "results/beyond/${spec##*:}-unnamed-road-tracks.jsonl"
+  done
+}
 # 2026-12-15
 run --variant recipe --seeds 0,1,2
 for v in no-early-end crash-cost td3 brake-noise no-reward-scale; do run --variant "$v" --seeds 0; done
@@ -88,13 +101,7 @@ done
 torcs-lab report --experiment beyond --steps 300000 -v unscaled-5step-invert \
   -v unscaled-5step-invert-random-start --name beyond-random-start --db "$DB" \
   --out-dir results/beyond
-UNNAMED=alpine-2,brondehach,corkscrew,e-track-1,e-track-2,e-track-4,e-track-6,eroad,g-track-3,ole-road-1,wheel-2
-for spec in run110:random-start-s0 run111:random-start-s1 run112:random-start-s2; do
-  torcs-lab export-agent "${spec%%:*}" --checkpoint latest --db "$DB" \
-    -o "results/beyond/${spec##*:}.agent.pt"
-  torcs-lab drive --agent "results/beyond/${spec##*:}.agent.pt" --track "$UNNAMED" --json \
-    --db "$DB" > "results/beyond/${spec##*:}-unnamed-road-tracks.jsonl"
-done
+unnamed_drives latest run110:random-start-s0 run111:random-start-s1 run112:random-start-s2
 # 2026-12-21, later still (Zen 3): random starts + half the centre penalty (runs 118-120,
 # three at a time), and every final agent driven two laps a track, for flying laps
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-half-centre --seeds 0,1,2 \
@@ -210,10 +217,7 @@ for pick in final train-best; do
 done
 # twin critics' seed 0, picked on the training tracks (180,117 steps): the agent file, and
 # its drive on the 11 road tracks no config names
-torcs-lab export-agent run150 --checkpoint eval-best --db "$DB" \
-  -o results/beyond/random-start-gamma-98-twin-s0.agent.pt
-torcs-lab drive --agent results/beyond/random-start-gamma-98-twin-s0.agent.pt --track "$UNNAMED" \
-  --json --db "$DB" > results/beyond/random-start-gamma-98-twin-s0-unnamed-road-tracks.jsonl
+unnamed_drives eval-best run150:random-start-gamma-98-twin-s0
 # 2026-12-22 (AMD EPYC Zen 1): random starts at discount 0.985 (runs 157-159), three at a time
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985 --seeds 0,1,2 \
   --workers 3 --db "$DB"
@@ -242,14 +246,9 @@ for pick in final train-best train-fastest; do
   torcs-lab scorecard beyond --steps 300000 \
     -v unscaled-5step-invert-random-start-rising-speed-limit --pick "$pick" --db "$DB"
 done
-for spec in run160:rising-speed-limit-s0 run161:rising-speed-limit-s1 \
-            run162:rising-speed-limit-s2 run166:rising-speed-limit-s3 \
-            run167:rising-speed-limit-s4 run168:rising-speed-limit-s5; do
-  torcs-lab export-agent "${spec%%:*}" --checkpoint eval-best --db "$DB" \
-    -o "results/beyond/${spec##*:}.agent.pt"
-  torcs-lab drive --agent "results/beyond/${spec##*:}.agent.pt" --track "$UNNAMED" --json \
-    --db "$DB" > "results/beyond/${spec##*:}-unnamed-road-tracks.jsonl"
-done
+unnamed_drives eval-best run160:rising-speed-limit-s0 run161:rising-speed-limit-s1 \
+  run162:rising-speed-limit-s2 run166:rising-speed-limit-s3 \
+  run167:rising-speed-limit-s4 run168:rising-speed-limit-s5
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-995 --seeds 0,1,2 \
   --workers 3 --db "$DB"
 picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-995
@@ -266,10 +265,7 @@ picks 0,1,2 -v unscaled-5step-invert-random-start-earned-speed-limit
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-noise-floor \
   --seeds 0,1,2 --workers 3 --db "$DB"
 picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-985-noise-floor
-torcs-lab export-agent run177 --checkpoint latest --db "$DB" \
-  -o results/beyond/gamma-985-noise-floor-s2.agent.pt
-torcs-lab drive --agent results/beyond/gamma-985-noise-floor-s2.agent.pt --track "$UNNAMED" \
-  --json --db "$DB" > results/beyond/gamma-985-noise-floor-s2-unnamed-road-tracks.jsonl
+unnamed_drives latest run177:gamma-985-noise-floor-s2
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-delayed-smoothed \
   --seeds 0,1,2 --workers 3 --db "$DB"
 picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-985-delayed-smoothed
@@ -288,21 +284,11 @@ picks 0,1,2,3,4,5 -v unscaled-5step-invert-random-start-gamma-985-noise-floor
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay \
   --seeds 0,1,2 --workers 3 --db "$DB"
 picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay
-for spec in run184:crash-memory-s0 run185:crash-memory-s1 run186:crash-memory-s2; do
-  torcs-lab export-agent "${spec%%:*}" --checkpoint latest --db "$DB" \
-    -o "results/beyond/${spec##*:}.agent.pt"
-  torcs-lab drive --agent "results/beyond/${spec##*:}.agent.pt" --track "$UNNAMED" --json \
-    --db "$DB" > "results/beyond/${spec##*:}-unnamed-road-tracks.jsonl"
-done
+unnamed_drives latest run184:crash-memory-s0 run185:crash-memory-s1 run186:crash-memory-s2
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay \
   --seeds 3,4,5 --workers 3 --db "$DB"
 picks 0,1,2,3,4,5 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay
-for spec in run187:crash-memory-s3 run188:crash-memory-s4 run189:crash-memory-s5; do
-  torcs-lab export-agent "${spec%%:*}" --checkpoint latest --db "$DB" \
-    -o "results/beyond/${spec##*:}.agent.pt"
-  torcs-lab drive --agent "results/beyond/${spec##*:}.agent.pt" --track "$UNNAMED" --json \
-    --db "$DB" > "results/beyond/${spec##*:}-unnamed-road-tracks.jsonl"
-done
+unnamed_drives latest run187:crash-memory-s3 run188:crash-memory-s4 run189:crash-memory-s5
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-crash-replay \
   --seeds 0,1,2 --workers 3 --db "$DB"
 picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-985-crash-replay
@@ -368,9 +354,4 @@ for a in one-pedal-demo-s0 unscaled-one-pedal-s2 unscaled-one-pedal-300k-s2 \
     > "results/beyond/$a-unnamed-road-tracks.jsonl"
 done
 # the final recipe: each seed's eval-best agent, and its drive on those 11 tracks
-for spec in run73:final-recipe-s0 run74:final-recipe-s1 run75:final-recipe-s2; do
-  torcs-lab export-agent "${spec%%:*}" --checkpoint eval-best --db "$DB" \
-    -o "results/beyond/${spec##*:}.agent.pt"
-  torcs-lab drive --agent "results/beyond/${spec##*:}.agent.pt" --track "$UNNAMED" --json \
-    --db "$DB" > "results/beyond/${spec##*:}-unnamed-road-tracks.jsonl"
-done
+unnamed_drives eval-best run73:final-recipe-s0 run74:final-recipe-s1 run75:final-recipe-s2
