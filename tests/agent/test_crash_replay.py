@@ -151,3 +151,107 @@ def test_the_native_update_draws_the_same_crash_rows_as_autograd() -> None:
     assert a.buffer.crash_size == b.buffer.crash_size > 0
     assert len(ma) == len(mb) > 0
     np.testing.assert_allclose(_metrics(ma), _metrics(mb), rtol=2e-4, atol=1e-6)
+
+
+def test_a_share_that_follows_the_crashes_is_named_and_bounded() -> None:
+    plain = CrashReplay(share=0.5)
+    assert plain.follow is None and "follow" not in plain.identity()
+    following = CrashReplay(share=0.5, follow=10)
+    assert following.identity()["follow"] == 10
+    # share x crash rate of the batch, rounded: none once the episodes stop crashing
+    assert [following.rows_following(32, r) for r in (1.0, 0.5, 0.2, 0.05, 0.0)] == [
+        16, 8, 3, 1, 0]
+    assert CrashReplay(share=0.99, follow=5).rows_following(32, 1.0) == 31
+    with pytest.raises(pydantic.ValidationError, match="follow"):
+        CrashReplay(follow=0)
+
+
+def test_the_draw_can_change_and_at_none_is_the_plain_draw() -> None:
+    rb = ReplayBuffer(100, obs_dim=2, action_dim=1, batch_size=8, crash_rows=10, crash_draw=3)
+    _fill(rb, range(50))
+    rb.remember_last(2)  # rows 48 and 49
+    plain = ReplayBuffer(100, obs_dim=2, action_dim=1, batch_size=8)
+    _fill(plain, range(50))
+    rb.set_crash_draw(0)
+    g1, g2 = torch.Generator().manual_seed(4), torch.Generator().manual_seed(4)
+    assert torch.equal(rb.sample_indices(g1), plain.sample_indices(g2))
+    rb.set_crash_draw(1)
+    for _ in range(20):
+        b = rb.sample(g1)
+        assert b.obs[-1, 0].item() in {48.0, 49.0}
+    assert (b.obs[:-1, 0] < 48).any()  # the other seven from the ordinary ring
+    for bad in (-1, 4):
+        with pytest.raises(ValueError, match="must be 0 to 3"):
+            rb.set_crash_draw(bad)
+
+
+def _episode(agent: DDPGAgent, crash: bool, steps: int = 3) -> None:
+    a = np.zeros(3, np.float32)
+    agent.episode_start()
+    for t in range(steps):
+        last = t == steps - 1
+        agent.observe(np.full(OBS, t, np.float32), a, 0.0, np.zeros(OBS, np.float32),
+                      crash and last, not crash and last)
+
+
+def test_the_draw_follows_the_recent_episodes_crashes(tmp_path: Path) -> None:
+    cfg = small_config(batch_size=16,
+                       crash_replay={"share": 0.5, "window": 2, "size": 50, "follow": 4})
+    agent = make_agent(cfg)
+    assert agent.buffer.crash_draw == 8  # before any episode: the most
+    draws = []
+    for crash in (True, False, False, True, False, False, False, False):
+        _episode(agent, crash)
+        draws.append(agent.buffer.crash_draw)
+    # the crash rate of the last four episodes: 1, 1/2, 1/3, 2/4, 1/4, 1/4, 1/4, 0
+    assert draws == [8, 4, 3, 4, 2, 2, 2, 0]
+    _episode(agent, True)
+    agent.save(tmp_path / "a.pt")
+    loaded = DDPGAgent.load(tmp_path / "a.pt")
+    assert loaded.buffer.crash_draw == agent.buffer.crash_draw == 2
+    _episode(agent, True)
+    _episode(loaded, True)
+    assert loaded.buffer.crash_draw == agent.buffer.crash_draw == 4
+    # a fixed share never moves
+    fixed = make_agent(small_config(batch_size=16,
+                                    crash_replay={"share": 0.5, "window": 2, "size": 50}))
+    for crash in (True, False, False, False, False):
+        _episode(fixed, crash)
+    assert fixed.buffer.crash_draw == 8
+
+
+class SometimesCrashingEnv(StandInEnv):
+    """The named stand-in env of test_ddpg whose every third episode crashes at its 7th step
+    (the others run to its 25-step limit)."""
+
+    def __init__(self, seed: int) -> None:
+        super().__init__(seed)
+        self.episode = 0
+
+    def reset(self) -> np.ndarray:
+        self.episode += 1
+        return super().reset()
+
+    def step(self, a: np.ndarray) -> tuple[np.ndarray, float, bool, bool]:
+        x, r, _, _ = super().step(a)
+        crash = self.episode % 3 == 0 and self.t == 7
+        return x, r, crash, not crash and self.t >= 25
+
+
+def test_checkpoints_continue_with_a_share_that_follows(tmp_path: Path) -> None:
+    follow = {"crash_replay": {"share": 0.5, "window": 3, "size": 40, "follow": 2}}
+    agent = make_agent(small_config(**follow), seed=1)
+    env = SometimesCrashingEnv(2)
+    assert agent.buffer.crash_draw == 8  # the most, until an episode has ended
+    _, _, state = run(agent, env, 30)
+    draws = set()
+    for _ in range(10):
+        _, _, state = run(agent, env, 12, state)
+        draws.add(agent.buffer.crash_draw)
+    assert draws == {0, 4}  # 16 rows x 0.5 x (0 or 1 of the last 2 episodes crashed)
+    agent.save(tmp_path / "a.pt", include_replay=True)
+    env_at_save, state_at_save = copy.deepcopy(env), copy.deepcopy(state)
+    _, m_ref, _ = run(agent, env, 30, state)
+    loaded = DDPGAgent.load(tmp_path / "a.pt")
+    _, m_loaded, _ = run(loaded, env_at_save, 30, state_at_save)
+    assert m_loaded == m_ref

@@ -254,6 +254,10 @@ class DDPGAgent:
             crash_rows=crash.size if crash else 0,
             crash_draw=crash.rows(cfg.batch_size) if crash else 0)
         self._episode_rows = 0  # rows stored since the episode began (the crash memory's)
+        # how the last ``follow`` training episodes ended (True: terminated), for a crash
+        # memory whose share follows them
+        self._recent_crashes: deque[bool] | None = (
+            deque(maxlen=crash.follow) if crash is not None and crash.follow else None)
         self._in_flight = False  # an update(background=True) not yet settled
         self.last_losses: dict[str, float] | None = None  # what that update returned
         self.total_steps = 0
@@ -373,6 +377,16 @@ class DDPGAgent:
             self.buffer.remember_last(min(self._episode_rows, crash.window * per_step))
         if terminated or truncated:
             self._episode_rows = 0
+            if self._recent_crashes is not None:
+                self._recent_crashes.append(bool(terminated))
+                self._follow_crashes()
+
+    def _follow_crashes(self) -> None:
+        """Set the crash memory's draw from the recent episodes' crash rate (``follow``)."""
+        crash, recent = self.config.crash_replay, self._recent_crashes
+        assert crash is not None and recent is not None
+        rate = sum(recent) / len(recent) if recent else 1.0
+        self.buffer.set_crash_draw(crash.rows_following(self.config.batch_size, rate))
 
     def _store_pending(self, next_obs: np.ndarray, *, terminated: bool,
                        truncated: bool) -> None:
@@ -592,6 +606,8 @@ class DDPGAgent:
             "total_steps": self.total_steps,
             "updates": self.updates,
             "episodes": self.episodes,
+            "recent_crashes": list(self._recent_crashes)
+            if self._recent_crashes is not None else None,
             "replay": self.buffer.state_dict() if include_replay else None,
         }
 
@@ -742,6 +758,10 @@ class DDPGAgent:
         self.episodes = int(st["episodes"])
         if st.get("replay") is not None:
             self.buffer.load_state_dict(st["replay"])
+        if self._recent_crashes is not None:
+            self._recent_crashes.clear()
+            self._recent_crashes.extend(bool(c) for c in st.get("recent_crashes") or ())
+            self._follow_crashes()
         self.actor.eval()
 
     def __repr__(self) -> str:

@@ -8,8 +8,9 @@ tensors: no allocation per update. ``terminated`` (a real end: crash, turned aro
 With a crash memory (``crash_rows`` > 0, ``AgentConfig.crash_replay``) the arrays hold a
 second ring after the ordinary one: ``remember_last`` copies the newest rows there (the
 agent calls it when an episode ends terminated) and ``crash_draw`` rows of each minibatch
-come from it. Both rings live in the same arrays, so a consumer that gathers rows itself
-(the native update) needs nothing new.
+come from it (``set_crash_draw`` changes how many, for a share that follows the crashes).
+Both rings live in the same arrays, so a consumer that gathers rows itself (the native
+update) needs nothing new.
 """
 
 from __future__ import annotations
@@ -134,15 +135,24 @@ class ReplayBuffer:
         ``crash_draw`` last ones uniform over that."""
         if self.size == 0:
             raise RuntimeError("cannot sample from an empty replay buffer")
-        if self.crash_size == 0:
+        k = self.crash_draw
+        if self.crash_size == 0 or k == 0:
             return torch.randint(0, self.size, (self.batch_size,), generator=generator,
                                  out=self._idx)
-        k = self.crash_draw
         torch.randint(0, self.size, (self.batch_size - k,), generator=generator,
                       out=self._idx[:-k])
-        torch.randint(0, self.crash_size, (k,), generator=generator, out=self._crash_idx)
-        torch.add(self._crash_idx, self.capacity, out=self._idx[-k:])
+        crash_idx = self._crash_idx[:k]
+        torch.randint(0, self.crash_size, (k,), generator=generator, out=crash_idx)
+        torch.add(crash_idx, self.capacity, out=self._idx[-k:])
         return self._idx
+
+    def set_crash_draw(self, k: int) -> None:
+        """Draw ``k`` rows of each minibatch from the crash memory from now on: 0 (none) up
+        to the ``crash_draw`` it was built with (``CrashReplay.follow``)."""
+        if not 0 <= int(k) <= len(self._crash_idx):
+            raise ValueError(f"crash memory draw of {k} rows: must be 0 to "
+                             f"{len(self._crash_idx)}")
+        self.crash_draw = int(k)
 
     def storage(self) -> tuple[torch.Tensor, ...]:
         """The whole (capacity, width) CPU tensors of obs, action, reward, next_obs and

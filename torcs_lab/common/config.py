@@ -355,15 +355,31 @@ class CrashReplay(_Strict):
     speeds it no longer sees crash (the beyond runs' late arc into crashes). A uniform draw
     from a stratum is a fixed, uncorrected bias towards those states (prioritised replay,
     Schaul et al. 2016, weights its draws by TD error and corrects them; this does neither).
+
+    ``follow`` (episodes; off by default): the share follows the run's recent crashes,
+    ``share`` times the fraction of the last ``follow`` training episodes that ended
+    terminated (rounded, so none at all once they stop crashing). Why: a fixed share keeps
+    pricing the old crashes of a driver that has stopped crashing, and the seeds whose
+    crashes stopped early crawled (2.58x the robots' laps); following them, the memory
+    weighs in when the driver crashes and fades when it drives.
     """
+
+    _added_fields = frozenset({"follow"})
 
     share: Annotated[float, Field(gt=0, lt=1)] = 0.25
     window: Annotated[int, Field(gt=0)] = 20
     size: Annotated[int, Field(gt=0)] = 20_000
+    follow: Annotated[int, Field(gt=0)] | None = None
 
     def rows(self, batch_size: int) -> int:
-        """How many of a ``batch_size`` minibatch's rows come from the crash memory."""
+        """How many of a ``batch_size`` minibatch's rows come from the crash memory (the
+        most, with ``follow``: when every recent episode crashed)."""
         return min(max(1, round(self.share * batch_size)), batch_size - 1)
+
+    def rows_following(self, batch_size: int, crash_rate: float) -> int:
+        """With ``follow``: the rows drawn from the memory when ``crash_rate`` (0 to 1) of
+        the recent training episodes ended terminated."""
+        return min(round(self.share * crash_rate * batch_size), self.rows(batch_size))
 
 
 class AgentConfig(_Strict):
