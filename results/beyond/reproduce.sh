@@ -300,6 +300,9 @@ torcs-lab report --experiment beyond --steps 300000 \
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-tenth \
   --seeds 0,1,2 --workers 3 --db "$DB"
 picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-tenth
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-98-noise-floor-crash-replay \
+  --seeds 0,1,2 --workers 3 --db "$DB"
+picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-98-noise-floor-crash-replay
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
