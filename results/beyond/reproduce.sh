@@ -303,6 +303,10 @@ picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-re
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-98-noise-floor-crash-replay \
   --seeds 0,1,2 --workers 3 --db "$DB"
 picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-98-noise-floor-crash-replay
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow \
+  --seeds 0,1,2 --workers 3 --db "$DB"
+picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow
+unnamed_drives latest run199:crash-memory-follow-s0 run200:crash-memory-follow-s1 run201:crash-memory-follow-s2
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
