@@ -307,6 +307,16 @@ torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-nois
   --seeds 0,1,2 --workers 3 --db "$DB"
 picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow
 unnamed_drives latest run199:crash-memory-follow-s0 run200:crash-memory-follow-s1 run201:crash-memory-follow-s2
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow \
+  --seeds 3,4,5 --workers 3 --db "$DB"
+picks 0,1,2,3,4,5 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow
+unnamed_drives latest run202:crash-memory-follow-s3 run203:crash-memory-follow-s4 run204:crash-memory-follow-s5
+torcs-lab report --experiment beyond --steps 300000 \
+  -v unscaled-5step-invert-random-start-gamma-985-noise-floor \
+  -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay \
+  -v unscaled-5step-invert-random-start-gamma-985-crash-replay \
+  -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow \
+  --name beyond-crash-memory --db "$DB" --out-dir results/beyond
 CANDIDATES="-v unscaled-5step-invert -v unscaled-5step-invert-half-centre
   -v unscaled-5step-invert-noisy-sensors -v unscaled-5step-invert-lr-decay
   -v unscaled-5step-invert-mirrored"
