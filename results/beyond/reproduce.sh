@@ -311,6 +311,9 @@ torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-nois
   --seeds 3,4,5 --workers 3 --db "$DB"
 picks 0,1,2,3,4,5 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow
 unnamed_drives latest run202:crash-memory-follow-s3 run203:crash-memory-follow-s4 run204:crash-memory-follow-s5
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow \
+  --seeds 6,7 --workers 2 --db "$DB"
+picks 0,1,2,3,4,5,6,7 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow
 torcs-lab report --experiment beyond --steps 300000 \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay \
