@@ -359,9 +359,9 @@ class CrashReplay(_Strict):
     ``follow`` (episodes; off by default): the share follows the run's recent crashes,
     ``share`` times the fraction of the last ``follow`` training episodes that ended
     terminated (rounded, so none at all once they stop crashing). Why: a fixed share keeps
-    pricing the old crashes of a driver that has stopped crashing, and the seeds whose
-    crashes stopped early crawled (2.58x the robots' laps); following them, the memory
-    weighs in when the driver crashes and fades when it drives.
+    drawing the old crashes of a driver that has stopped crashing; following them, the
+    memory weighs in when the driver crashes and fades when it drives (docs/agent.md says
+    what it did in the beyond runs).
     """
 
     _added_fields = frozenset({"follow"})
