@@ -118,6 +118,40 @@ def test_noise_scale_decays_linearly_to_floor() -> None:
     assert NoiseConfig(decay_steps=0, floor=0.5).scale(0) == 0.5
 
 
+def test_noise_floor_per_action_dim() -> None:
+    n = NoiseConfig(decay_steps=100, floor=[0.3, 0.3, 1.0])
+    assert n.floors(3) == [0.3, 0.3, 1.0] and NoiseConfig(floor=0.2).floors(3) == [0.2] * 3
+    assert [n.scale(50, f) for f in n.floors(3)] == pytest.approx([0.65, 0.65, 1.0])
+    assert [n.scale(10_000, f) for f in n.floors(3)] == pytest.approx([0.3, 0.3, 1.0])
+    with pytest.raises(ValueError, match="per action dim"):
+        n.scale(0)  # one number asked of a per-dim floor: which dim is unknown
+    with pytest.raises(pydantic.ValidationError, match="less than or equal to 1"):
+        NoiseConfig(floor=[0.3, 1.5, 1.0])
+    with pytest.raises(ValueError, match="agent.noise.floor has 2 values"):
+        NoiseConfig(floor=[0.3, 1.0]).floors(3)
+    # a single-number floor keeps its JSON form, so the runs recorded before keep their hash
+    assert NoiseConfig(floor=0.3).model_dump(mode="json")["floor"] == 0.3
+
+
+def test_noise_floor_per_dim_from_an_experiments_file(tmp_path: Path) -> None:
+    p = tmp_path / "exp.toml"
+    p.write_text("""
+[experiments.brake]
+steps = 1000
+agent.noise = { floor = [0.3, 0.3, 1.0] }
+""")
+    (run,) = load_experiments(p, check_tracks=False).get("brake").runs()
+    assert run.config.agent.noise.floor == [0.3, 0.3, 1.0]
+    p.write_text("""
+[experiments.brake]
+steps = 1000
+agent.noise = { floor = [0.3, 1.0] }
+""")
+    with pytest.raises(ConfigError, match=r"agent.noise.floor has 2 values; pedals = 'separate' "
+                                          r"makes the action \(steer, accel, brake\): give 1 or 3"):
+        load_experiments(p, check_tracks=False)
+
+
 def torcs_actor(**kw: object) -> Actor:
     return Actor(29, ("tanh", "sigmoid", "sigmoid"), [-1, 0, 0], [1, 1, 1], **kw)  # type: ignore[arg-type]
 

@@ -119,6 +119,24 @@ def test_actions_are_clipped_before_env_and_buffer() -> None:
     assert agent.buffer._np["action"][0].tolist() == [1.0, 0.0, 0.5]
 
 
+def test_noise_floor_per_dim_keeps_one_dims_noise_at_full_scale() -> None:
+    """A per-dim floor: after the decay the steer and throttle noise is at its floor and the
+    brake's at full scale, each dim's noise exactly ``scale * sample`` of the same process."""
+    floors = [0.3, 0.3, 1.0]
+    cfg = small_config(noise=NoiseConfig(kind="gaussian", sigma=[0.1], decay_steps=10,
+                                          floor=floors))
+    agent, twin = make_agent(cfg), make_agent(cfg)
+    assert agent.noise_scale().tolist() == [1.0, 1.0, 1.0]
+    agent.total_steps = twin.total_steps = 10_000
+    assert agent.noise_scale().tolist() == pytest.approx(floors)
+    obs = np.full(OBS, 0.1, np.float32)
+    mean = agent.act(obs, explore=False)
+    noisy = np.array([agent.act(obs) for _ in range(400)])
+    raw = np.array([twin.noise.sample() for _ in range(400)])  # the same rng: the same draws
+    expect = np.clip(mean + np.asarray(floors) * raw, LOW, HIGH).astype(np.float32)
+    assert np.allclose(noisy, expect, atol=1e-6)
+
+
 def _batch_and_pre_update_nets(agent: DDPGAgent):
     """The minibatch the next update() will draw, and copies of the nets before it."""
     g = torch.Generator()

@@ -212,6 +212,8 @@ class DDPGAgent:
         self.param_noise: ParamNoise | None = None
         self._perturbed: Actor | None = None
         self._scratch: Actor | None = None
+        # a per-dim floor is checked against the action dims here, as theta/mu/sigma are
+        self._noise_floors = n.floors(self.action_dim) if isinstance(n.floor, list) else None
         if n.kind == "ou":
             dim = self.action_dim
             self.noise = OUNoise(n.per_dim("theta", dim), n.per_dim("mu", dim),
@@ -278,9 +280,13 @@ class DDPGAgent:
 
     # ------------------------------------------------------------------ acting
 
-    def noise_scale(self) -> float:
-        """Current action-noise scale (linear decay over ``noise.decay_steps`` env steps)."""
-        return self.config.noise.scale(self.total_steps)
+    def noise_scale(self) -> float | np.ndarray:
+        """Current action-noise scale (linear decay over ``noise.decay_steps`` env steps):
+        one number, or one per action dim where ``noise.floor`` is per dim."""
+        n = self.config.noise
+        if self._noise_floors is None:
+            return n.scale(self.total_steps)
+        return np.array([n.scale(self.total_steps, f) for f in self._noise_floors])
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, explore: bool = True) -> np.ndarray:

@@ -307,7 +307,10 @@ class NoiseConfig(_Strict):
     2017). ``theta``/``mu``/``sigma``: one value per action dim (steer, accel, brake), or one
     value for all dims; noise is in the env's action units. ``dt``: OU time step. The
     action-noise scale decays linearly from 1 to ``floor`` over ``decay_steps`` env steps
-    (``decay_steps=0``: at ``floor`` from the start). ``param_*``: initial weight-noise std,
+    (``decay_steps=0``: at ``floor`` from the start); ``floor`` is one number for every
+    action dim, or one per dim (e.g. ``[0.3, 0.3, 1.0]``: the brake's noise never decays,
+    so a policy that holds the brake against full throttle still sees what less brake
+    does). ``param_*``: initial weight-noise std,
     target distance in action space, and how many updates between two adaptations of the
     weight-noise std.
     """
@@ -318,7 +321,8 @@ class NoiseConfig(_Strict):
     sigma: Annotated[PerDim, AfterValidator(_non_negative)] = [0.3, 0.1, 0.05]
     dt: Annotated[float, Field(gt=0)] = 1.0
     decay_steps: Annotated[int, Field(ge=0)] = 100_000
-    floor: Annotated[float, Field(ge=0, le=1)] = 0.0
+    floor: Annotated[float, Field(ge=0, le=1)] | Annotated[
+        list[Annotated[float, Field(ge=0, le=1)]], Field(min_length=1)] = 0.0
     param_initial_std: Annotated[float, Field(gt=0)] = 0.1
     param_target_distance: Annotated[float, Field(gt=0)] = 0.2
     param_adapt_every: Annotated[int, Field(gt=0)] = 50
@@ -333,12 +337,23 @@ class NoiseConfig(_Strict):
                              f"{action_dim} dims (give 1 or {action_dim} values)")
         return v
 
-    def scale(self, step: int) -> float:
-        """Action-noise scale after ``step`` env steps: linear from 1 to ``floor``."""
+    def floors(self, action_dim: int) -> list[float]:
+        """``floor`` broadcast to ``action_dim`` values."""
+        if isinstance(self.floor, list):
+            return self.per_dim("floor", action_dim)
+        return [self.floor] * action_dim
+
+    def scale(self, step: int, floor: float | None = None) -> float:
+        """Action-noise scale after ``step`` env steps: linear from 1 to ``floor`` (this
+        config's, a single number, unless given: one dim's of :meth:`floors`)."""
+        if floor is None:
+            if isinstance(self.floor, list):
+                raise ValueError("agent.noise.floor is per action dim: pass one dim's floor")
+            floor = self.floor
         if self.decay_steps == 0:
-            return self.floor
+            return floor
         frac = min(max(step, 0) / self.decay_steps, 1.0)
-        return 1.0 - (1.0 - self.floor) * frac
+        return 1.0 - (1.0 - floor) * frac
 
 
 class CrashReplay(_Strict):
@@ -611,8 +626,9 @@ class RunConfig(_Strict):
     @model_validator(mode="after")
     def _noise_fits_the_action(self) -> RunConfig:
         layout = action_layout(self.pedals)
-        for name in ("theta", "mu", "sigma"):
-            n = len(getattr(self.agent.noise, name))
+        for name in ("theta", "mu", "sigma", "floor"):
+            value = getattr(self.agent.noise, name)
+            n = len(value) if isinstance(value, list) else 1
             if n not in (1, layout.dim):
                 raise ValueError(
                     f"agent.noise.{name} has {n} values; pedals = {self.pedals!r} makes the "
