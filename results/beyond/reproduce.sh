@@ -314,6 +314,15 @@ unnamed_drives latest run202:crash-memory-follow-s3 run203:crash-memory-follow-s
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow \
   --seeds 6,7 --workers 2 --db "$DB"
 picks 0,1,2,3,4,5,6,7 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow
+unnamed_drives latest run205:crash-memory-follow-s6 run206:crash-memory-follow-s7
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise \
+  --seeds 0,1,2 --workers 3 --db "$DB"
+picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise
+unnamed_drives latest run207:brake-noise-follow-s0 run208:brake-noise-follow-s1 run209:brake-noise-follow-s2
+torcs-lab lap --agent results/beyond/crash-memory-follow-s0.agent.pt --track g-track-1 --vs berniw \
+  --db "$DB" -o results/beyond/lap-crash-memory-follow-s0-g-track-1.png
+torcs-lab lap --agent results/beyond/brake-noise-follow-s0.agent.pt --track g-track-1 --vs berniw \
+  --db "$DB" -o results/beyond/lap-brake-noise-follow-s0-g-track-1.png
 torcs-lab report --experiment beyond --steps 300000 \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay \
