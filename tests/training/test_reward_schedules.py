@@ -146,3 +146,26 @@ def test_extra_terms_are_off_by_default_and_add_up_when_on() -> None:
     assert fn(obs2) == pytest.approx(0.01 * (72.0 + 0.5 * 72.0 - 2.0 * 72.0))
     assert fn.weights.as_dict() == {"speed": 1.0, "lateral": 1.0, "center": 0.0,
                                     "progress": 0.5, "offroad": 2.0, "scale": 0.01}
+
+
+def test_center_band_frees_the_middle_of_the_road() -> None:
+    from torcs_lab.common.config import RunConfig
+    from torcs_lab.training.reward import episode_reward
+
+    band = RewardWeights(center_band=0.5)
+    # inside the band no centre penalty; beyond it the paper's slope, from the band's edge
+    assert ganesh_reward(100.0, 0.0, 0.3, band) == pytest.approx(100.0)
+    assert ganesh_reward(100.0, 0.0, -0.5, band) == pytest.approx(100.0)
+    assert ganesh_reward(100.0, 0.0, 0.8, band) == pytest.approx(100.0 - 100.0 * 0.3)
+    assert ganesh_reward(100.0, 0.0, -0.8, band) == ganesh_reward(100.0, 0.0, 0.8, band)
+    # at its default the term is the paper's to the bit
+    for pos in (0.0, 0.1234, -0.77, 1.3):
+        assert ganesh_reward(87.5, 0.2, pos, RewardWeights(center_band=0.0)) == \
+            ganesh_reward(87.5, 0.2, pos, ONES)
+    cfg = RunConfig.model_validate({"reward": {"center_band": 0.5}})
+    assert episode_reward(cfg, 0).weights.as_dict() == {
+        "speed": 1.0, "lateral": 1.0, "center": 1.0, "center_band": 0.5}
+    assert cfg.config_hash() != RunConfig().config_hash()
+    assert "center_band" not in RunConfig().reward.identity()  # the old runs keep their hash
+    with pytest.raises(ValueError, match="center_band"):
+        RunConfig.model_validate({"reward": {"center_band": 1.0}})

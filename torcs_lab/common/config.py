@@ -277,7 +277,10 @@ class Reward(_Strict):
     Beyond the paper (off by default; see ``torcs_lab.training.reward``): ``progress``
     rewards the speed along the track (metres of ``distRaced`` gained per second, in
     ``units``), which does not care where across the road the car is; ``offroad``
-    penalises ``|Vx|`` while ``|trackPos| > 1``; ``scale`` multiplies the whole reward.
+    penalises ``|Vx|`` while ``|trackPos| > 1``; ``scale`` multiplies the whole reward;
+    ``center_band``: the centre term counts ``|trackPos|`` only beyond this band around the
+    centre line (``max(0, |trackPos| - center_band)``), so a car may use that much of the
+    road's half-width for a racing line at no cost (0: the paper's penalty).
     """
 
     speed: Scheduled = 1.0
@@ -287,8 +290,9 @@ class Reward(_Strict):
     progress: Scheduled = 0.0
     offroad: Scheduled = 0.0
     scale: Annotated[float, Field(gt=0)] = 1.0
+    center_band: Annotated[float, Field(ge=0, lt=1)] = 0.0
 
-    _added_fields = frozenset({"progress", "offroad", "scale"})
+    _added_fields = frozenset({"progress", "offroad", "scale", "center_band"})
 
 
 def _per_dim_list(v: object) -> object:

@@ -14,6 +14,10 @@ paper's future work asks for a reward that lets the agent leave the centre line)
 
     R' = scale * (R + w_progress * V_track - w_offroad * |Vx| * [|trackPos| > 1])
 
+and ``center_band`` (0 by default): in ``R``'s centre term ``|trackPos|`` becomes
+``max(0, |trackPos| - center_band)``, a band around the centre line the car may use for a
+racing line at no cost, the penalty's slope unchanged beyond it.
+
 The paper writes the first term as ``|Vx cos(theta)|``; we keep the sign so that
 driving backwards along the track is penalised, not rewarded (the two agree
 whenever the car moves forwards and ``|theta| < 90 deg``, which the default
@@ -47,11 +51,13 @@ class RewardWeights:
     progress: float = 0.0
     offroad: float = 0.0
     scale: float = 1.0
+    center_band: float = 0.0
 
     def as_dict(self) -> dict[str, float]:
         """The paper's three weights, plus any extra term that is switched on."""
         out = {"speed": self.speed, "lateral": self.lateral, "center": self.center}
-        for name, off in (("progress", 0.0), ("offroad", 0.0), ("scale", 1.0)):
+        for name, off in (("progress", 0.0), ("offroad", 0.0), ("scale", 1.0),
+                          ("center_band", 0.0)):
             if getattr(self, name) != off:
                 out[name] = getattr(self, name)
         return out
@@ -67,6 +73,7 @@ def weights_at(reward: Reward, episode: int, step: int = 0) -> RewardWeights:
         progress=scheduled_value(reward.progress, episode, step),
         offroad=scheduled_value(reward.offroad, episode, step),
         scale=reward.scale,
+        center_band=reward.center_band,
     )
 
 
@@ -86,7 +93,7 @@ def ganesh_reward(speed_x_kmh: float, angle_rad: float, track_pos: float,
         raise ValueError(f"reward units {units!r}: allowed are 'kmh' and 'ms'")
     r = (weights.speed * vx * math.cos(angle_rad)
          - weights.lateral * abs(vx * math.sin(angle_rad))
-         - weights.center * abs(vx) * abs(track_pos))
+         - weights.center * abs(vx) * max(0.0, abs(track_pos) - weights.center_band))
     if weights.progress:
         r += weights.progress * vt
     if weights.offroad and abs(track_pos) > 1.0:
