@@ -319,6 +319,10 @@ torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-nois
   --seeds 0,1,2 --workers 3 --db "$DB"
 picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise
 unnamed_drives latest run207:brake-noise-follow-s0 run208:brake-noise-follow-s1 run209:brake-noise-follow-s2
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise \
+  --seeds 3,4,5 --workers 3 --db "$DB"
+picks 0,1,2,3,4,5 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise
+unnamed_drives latest run210:brake-noise-follow-s3 run211:brake-noise-follow-s4 run212:brake-noise-follow-s5
 torcs-lab lap --agent results/beyond/crash-memory-follow-s0.agent.pt --track g-track-1 --vs berniw \
   --db "$DB" -o results/beyond/lap-crash-memory-follow-s0-g-track-1.png
 torcs-lab lap --agent results/beyond/brake-noise-follow-s0.agent.pt --track g-track-1 --vs berniw \
