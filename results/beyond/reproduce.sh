@@ -323,6 +323,18 @@ torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-nois
   --seeds 3,4,5 --workers 3 --db "$DB"
 picks 0,1,2,3,4,5 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise
 unnamed_drives latest run210:brake-noise-follow-s3 run211:brake-noise-follow-s4 run212:brake-noise-follow-s5
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise-centre-band \
+  --seeds 0,1,2 --workers 3 --db "$DB"
+picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise-centre-band
+torcs-lab export-agent run214 --checkpoint latest --db "$DB" -o results/beyond/centre-band-s1.agent.pt
+torcs-lab lap --agent results/beyond/centre-band-s1.agent.pt --track g-track-1 --vs berniw \
+  --db "$DB" -o results/beyond/lap-centre-band-s1-g-track-1.png
+torcs-lab report --experiment beyond --steps 300000 \
+  -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay \
+  -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow \
+  -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise \
+  -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise-centre-band \
+  --name beyond-brake-exploration --db "$DB" --out-dir results/beyond
 torcs-lab lap --agent results/beyond/crash-memory-follow-s0.agent.pt --track g-track-1 --vs berniw \
   --db "$DB" -o results/beyond/lap-crash-memory-follow-s0-g-track-1.png
 torcs-lab lap --agent results/beyond/brake-noise-follow-s0.agent.pt --track g-track-1 --vs berniw \

@@ -11,7 +11,7 @@ from torcs_lab import db
 from torcs_lab.experiments.loader import load_experiments
 from torcs_lab.experiments.queue import queue_runs
 from torcs_lab.experiments.runner import run_worker
-from torcs_lab.plots.figures import figure_data, legend_layout, write_figure
+from torcs_lab.plots.figures import figure_data, legend_label, legend_layout, write_figure
 from torcs_lab.plots.report import figure_for
 from torcs_lab.plots.summary import sparkline
 
@@ -142,6 +142,13 @@ def test_a_long_legend_goes_in_columns_and_the_figure_grows() -> None:
              "final recipe + random start + a speed limit rising over the run",
              "final recipe + random start + discount 0.995"]
     assert legend_layout(three) == (1, pytest.approx(3 * 0.22))
+    # a label past one line's width is wrapped (it ran off both edges), each line a row
+    long = "final recipe + random start + discount 0.985 + exploration kept at 30 % + " \
+           "crash memory following the crashes + brake exploration kept + a free centre band"
+    wrapped = legend_label(long)
+    assert "\n" in wrapped and max(len(x) for x in wrapped.split("\n")) <= 110
+    assert wrapped.replace("\n", " ") == long and legend_label("5 tracks") == "5 tracks"
+    assert legend_layout([long, "final recipe"]) == (1, pytest.approx(3 * 0.22))
 
 
 def test_steps_keeps_one_budget_of_a_variant_run_at_several(tmp_path: Path) -> None:

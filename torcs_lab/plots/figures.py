@@ -232,8 +232,10 @@ def draw(fd: FigureData):  # type: ignore[no-untyped-def]
             + list(raw["label"].unique())
         )
     )
+    label_order = [legend_label(x) for x in label_order]
     for df in (raw, summ):
-        df["label"] = pd.Categorical(df["label"], categories=label_order)
+        df["label"] = pd.Categorical(df["label"].astype(str).map(legend_label),
+                                     categories=label_order)
     xlab = "training steps" if fd.x == "steps" else "episodes"
     columns, extra = legend_layout(label_order)
     plot = (
@@ -268,17 +270,30 @@ def draw(fd: FigureData):  # type: ignore[no-untyped-def]
     return plot
 
 
+LEGEND_LINE = 110
+"""Characters of one legend entry's line across the 8-inch figure, key and margin aside."""
+
+
+def legend_label(label: str) -> str:
+    """``label`` as the legend shows it: wrapped past ``LEGEND_LINE`` characters (a
+    ~170-character variant label in one line ran off both edges of the figure)."""
+    return textwrap.fill(str(label), width=LEGEND_LINE)
+
+
 def legend_layout(labels: Sequence[str]) -> tuple[int | None, float]:
-    """(columns, extra inches of figure height) of a bottom legend of ``labels``. One row
-    holds ~130 characters across the 8-inch figure (each entry's key and gap ~5 more):
-    longer, three ~60-character variant labels side by side ran off both edges. Past one
-    row the legend takes two columns, or one where a label is too long for half the width;
-    each further row adds height."""
+    """(columns, extra inches of figure height) of a bottom legend of ``labels`` (as
+    :func:`legend_label` wraps them). One row holds ~130 characters across the 8-inch
+    figure (each entry's key and gap ~5 more): longer, three ~60-character variant labels
+    side by side ran off both edges. Past one row the legend takes two columns, or one
+    where a label is too long for half the width; each further row or wrapped line adds
+    height."""
+    lines = [legend_label(x).split("\n") for x in labels]
     n = len(labels)
-    if sum(len(str(x)) + 5 for x in labels) <= 130:
+    if all(len(ls) == 1 for ls in lines) and sum(len(ls[0]) + 5 for ls in lines) <= 130:
         return None, 0.0
-    columns = 2 if max(len(str(x)) for x in labels) <= 60 else 1
-    return columns, 0.22 * -(-n // columns)
+    columns = 2 if max(len(line) for ls in lines for line in ls) <= 60 else 1
+    rows = sum(max(len(ls) for ls in lines[i:i + columns]) for i in range(0, n, columns))
+    return columns, 0.22 * rows
 
 
 def figures_dir() -> Path:

@@ -18,7 +18,7 @@ import pandas as pd
 from sqlalchemy import Engine
 
 from torcs_lab.db import evaluations_frame, list_runs
-from torcs_lab.plots.figures import legend_layout
+from torcs_lab.plots.figures import legend_label, legend_layout
 
 DISTANCE = "m before leaving the road (mean over held-out tracks)"
 LAPPED = "held-out tracks lapped"
@@ -76,8 +76,10 @@ def draw_heldout(data: pd.DataFrame, label_order: list[str]):  # type: ignore[no
     import plotnine as p9
 
     summ = heldout_summary(data)
+    label_order = [legend_label(x) for x in label_order]
     for df in (summ, data):
-        df["label"] = pd.Categorical(df["label"], categories=label_order)
+        df["label"] = pd.Categorical(df["label"].astype(str).map(legend_label),
+                                     categories=label_order)
         df["metric"] = pd.Categorical(df["metric"], categories=[DISTANCE, LAPPED])
     columns, extra = legend_layout(label_order)
     plot = (p9.ggplot(summ, p9.aes("step", "mean", color="label", fill="label"))
