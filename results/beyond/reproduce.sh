@@ -323,6 +323,10 @@ torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-nois
   --seeds 3,4,5 --workers 3 --db "$DB"
 picks 0,1,2,3,4,5 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise
 unnamed_drives latest run210:brake-noise-follow-s3 run211:brake-noise-follow-s4 run212:brake-noise-follow-s5
+torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise \
+  --seeds 6,7 --workers 2 --db "$DB"
+picks 0,1,2,3,4,5,6,7 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise
+unnamed_drives latest run216:brake-noise-follow-s6 run217:brake-noise-follow-s7
 torcs-lab run beyond --variant unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise-centre-band \
   --seeds 0,1,2 --workers 3 --db "$DB"
 picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise-centre-band
