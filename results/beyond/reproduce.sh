@@ -333,6 +333,12 @@ picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-re
 torcs-lab export-agent run214 --checkpoint latest --db "$DB" -o results/beyond/centre-band-s1.agent.pt
 torcs-lab lap --agent results/beyond/centre-band-s1.agent.pt --track g-track-1 --vs berniw \
   --db "$DB" -o results/beyond/lap-centre-band-s1-g-track-1.png
+# 2026-12-25 (AMD EPYC family 26 model 2, Zen 5): the brake recipe's ablation, with the
+# recipe itself trained again beside it under its short name (a seed diverges with the CPU)
+for v in brake-recipe-no-crash-memory brake-recipe; do
+  torcs-lab run beyond --variant "$v" --seeds 0,1,2 --workers 3 --db "$DB"
+  picks 0,1,2 -v "$v"
+done
 torcs-lab report --experiment beyond --steps 300000 \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow \
