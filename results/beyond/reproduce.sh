@@ -333,12 +333,21 @@ picks 0,1,2 -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-re
 torcs-lab export-agent run214 --checkpoint latest --db "$DB" -o results/beyond/centre-band-s1.agent.pt
 torcs-lab lap --agent results/beyond/centre-band-s1.agent.pt --track g-track-1 --vs berniw \
   --db "$DB" -o results/beyond/lap-centre-band-s1-g-track-1.png
-# 2026-12-25 (AMD EPYC family 26 model 2, Zen 5): the brake recipe's ablation, with the
-# recipe itself trained again beside it under its short name (a seed diverges with the CPU)
-for v in brake-recipe-no-crash-memory brake-recipe; do
+# 2026-12-25: the brake recipe's ablation, each row beside the recipe on its own machine (a
+# seed diverges with the CPU): on an AMD EPYC Zen 5 (family 26 model 2) runs 218-226, the
+# recipe trained again there under its short name (runs 221-223); on a Zen 3 (family 25
+# model 1) runs 227-235, beside the recipe's Zen 3 runs 207-209
+for v in brake-recipe-no-crash-memory brake-recipe brake-recipe-no-random-start \
+         brake-recipe-no-noise-floor brake-recipe-gamma-99 brake-recipe-no-inverting-gradients; do
   torcs-lab run beyond --variant "$v" --seeds 0,1,2 --workers 3 --db "$DB"
   picks 0,1,2 -v "$v"
 done
+torcs-lab report --experiment beyond --steps 300000 -v brake-recipe \
+  -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise \
+  -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow \
+  -v brake-recipe-no-crash-memory -v brake-recipe-no-random-start -v brake-recipe-no-noise-floor \
+  -v brake-recipe-gamma-99 -v brake-recipe-no-inverting-gradients --name beyond-brake-ablation \
+  --db "$DB" --out-dir results/beyond
 torcs-lab report --experiment beyond --steps 300000 \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow \
