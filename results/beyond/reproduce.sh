@@ -348,6 +348,10 @@ torcs-lab report --experiment beyond --steps 300000 -v brake-recipe \
   -v brake-recipe-no-crash-memory -v brake-recipe-no-random-start -v brake-recipe-no-noise-floor \
   -v brake-recipe-gamma-99 -v brake-recipe-no-inverting-gradients --name beyond-brake-ablation \
   --db "$DB" --out-dir results/beyond
+# the row without the steering and throttle floors, seeds 3-5 (runs 236-238, Zen 3)
+torcs-lab run beyond --variant brake-recipe-no-noise-floor --seeds 3,4,5 --workers 3 --db "$DB"
+picks 0,1,2,3,4,5 -v brake-recipe-no-noise-floor \
+  -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise
 torcs-lab report --experiment beyond --steps 300000 \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow \
