@@ -169,3 +169,32 @@ def test_center_band_frees_the_middle_of_the_road() -> None:
     assert "center_band" not in RunConfig().reward.identity()  # the old runs keep their hash
     with pytest.raises(ValueError, match="center_band"):
         RunConfig.model_validate({"reward": {"center_band": 1.0}})
+
+
+def test_steer_cost_prices_the_steer_action_by_speed() -> None:
+    from torcs_lab.common.config import RunConfig
+    from torcs_lab.training.reward import episode_reward
+
+    w = RewardWeights(steer=1.0)
+    # - w * |Vx| * u^2: a saw of +-0.5 at 150 km/h costs 37.5, a fast corner's 0.07 almost nothing
+    assert ganesh_reward(150.0, 0.0, 0.0, w, steer=0.5) == pytest.approx(150.0 - 37.5)
+    assert ganesh_reward(150.0, 0.0, 0.0, w, steer=-0.5) == pytest.approx(150.0 - 37.5)
+    assert ganesh_reward(150.0, 0.0, 0.0, w, steer=0.07) == pytest.approx(150.0 - 0.735)
+    assert ganesh_reward(-20.0, 0.0, 0.0, w, steer=1.0) == pytest.approx(-40.0)  # |Vx|
+    # off by default: the action does not enter the paper's reward
+    assert ganesh_reward(150.0, 0.0, 0.0, ONES, steer=0.9) == ganesh_reward(150.0, 0.0, 0.0, ONES)
+    cfg = RunConfig.model_validate({"reward": {"steer": 1.0, "scale": 0.5}})
+    fn = episode_reward(cfg, 0)
+    obs = {"speedX": np.array([100.0]), "angle": np.array([0.0]), "trackPos": np.array([0.0])}
+    assert fn(obs, np.array([0.4, 1.0, 0.0])) == pytest.approx(0.5 * (100.0 - 16.0))
+    with pytest.raises(ValueError, match="action"):
+        fn(obs)
+    assert fn.weights.as_dict() == {"speed": 1.0, "lateral": 1.0, "center": 1.0, "scale": 0.5,
+                                    "steer": 1.0}
+    assert cfg.config_hash() != RunConfig().config_hash()
+    assert "steer" not in RunConfig().reward.identity()  # the old runs keep their hash
+    # the steer cost may be scheduled like the paper's weights
+    sched = RunConfig.model_validate({"reward": {"steer": {
+        "kind": "stepwise", "per": "step", "steps": [[0, 0.0], [1000, 1.0]]}}})
+    assert episode_reward(sched, 0, 0).weights.steer == 0.0
+    assert episode_reward(sched, 3, 1500).weights.steer == 1.0

@@ -73,6 +73,18 @@ def test_a_schedule_per_step_follows_the_global_step(tmp_path: Path) -> None:
     assert set(want) == {1.0, 0.5, 0.25}  # episodes of 80, 100, 120, ... steps reach all three
 
 
+def test_the_steer_cost_reads_the_agents_steer(tmp_path: Path) -> None:
+    plain = LocalRunContext(checkpoint_dir=tmp_path / "plain")
+    _trainer().train(_config(steps=300), plain)
+    priced = LocalRunContext(checkpoint_dir=tmp_path / "priced")
+    _trainer().train(_config(steps=300, reward={"steer": 1.0}), priced)
+    assert {e.reward_weights.get("steer") for e in priced.episodes} == {1.0}
+    assert "steer" not in plain.episodes[0].reward_weights
+    # the first episode is the same drive up to its first update (warm-up: 50 steps), and
+    # the exploring steer is never 0: its cost takes reward off every step of it
+    assert priced.episodes[0].episode_return < plain.episodes[0].episode_return
+
+
 TD3_AGENT = {"warmup_steps": 50, "buffer_size": 2000, "actor_hidden": [32, 32],
              "critic_hidden": [32, 32], "twin_critics": True, "policy_delay": 2,
              "target_noise": 0.2}

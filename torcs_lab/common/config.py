@@ -280,7 +280,10 @@ class Reward(_Strict):
     penalises ``|Vx|`` while ``|trackPos| > 1``; ``scale`` multiplies the whole reward;
     ``center_band``: the centre term counts ``|trackPos|`` only beyond this band around the
     centre line (``max(0, |trackPos| - center_band)``), so a car may use that much of the
-    road's half-width for a racing line at no cost (0: the paper's penalty).
+    road's half-width for a racing line at no cost (0: the paper's penalty); ``steer``: a
+    steering cost, ``- steer * |Vx| * u^2`` with ``u`` the steer action in [-1, 1], which
+    prices sawing at the wheel at speed and leaves the small steers of fast corners almost
+    free (0: none).
     """
 
     speed: Scheduled = 1.0
@@ -291,8 +294,9 @@ class Reward(_Strict):
     offroad: Scheduled = 0.0
     scale: Annotated[float, Field(gt=0)] = 1.0
     center_band: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    steer: Scheduled = 0.0
 
-    _added_fields = frozenset({"progress", "offroad", "scale", "center_band"})
+    _added_fields = frozenset({"progress", "offroad", "scale", "center_band", "steer"})
 
 
 def _per_dim_list(v: object) -> object:

@@ -194,7 +194,7 @@ def _interleaved(args: tuple[int, int, str]) -> dict[str, list[float]]:
                     env.send_action(a)
                     agent.update()
                 obs, _, env_done, _, _ = env.receive()
-                r, x2 = reward_fn(obs), builder.build(obs)
+                r, x2 = reward_fn(obs, a), builder.build(obs)
                 n, k = n + 1, k + 1
                 terminated = env_done or monitor.check(obs) is not None
                 ended = terminated or n >= limit

@@ -323,7 +323,7 @@ class DDPGTrainer:
                             obs, _, env_done, _, info = env.receive()
                         else:
                             obs, _, env_done, _, info = env.step(action)
-                        r = reward_fn(obs)
+                        r = reward_fn(obs, action)
                         x2 = sensed(obs)
                         n += 1
                         state.global_step += 1
