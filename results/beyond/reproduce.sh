@@ -352,6 +352,24 @@ torcs-lab report --experiment beyond --steps 300000 -v brake-recipe \
 torcs-lab run beyond --variant brake-recipe-no-noise-floor --seeds 3,4,5 --workers 3 --db "$DB"
 picks 0,1,2,3,4,5 -v brake-recipe-no-noise-floor \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise
+# the lap-time goal on the brake recipe (2026-12-25 afternoon, Zen 3, beside runs 207-209):
+# a lap of its fastest seed against berniw; discount 0.98 (runs 239-241), the steering limit
+# (242-244), zero-mean brake exploration (245-247), a steering cost (248-250); and the
+# recipe's eight agents driven with 0.1 taken off their brake (its training noise's mean)
+torcs-lab lap --agent results/beyond/brake-noise-follow-s2.agent.pt --track g-track-1 --vs berniw \
+  --db "$DB" -o results/beyond/lap-brake-noise-follow-s2-g-track-1.png
+for v in brake-recipe-gamma-98 brake-recipe-steer-limit brake-recipe-brake-mu-0 \
+         brake-recipe-steer-cost; do
+  torcs-lab run beyond --variant "$v" --seeds 0,1,2 --workers 3 --db "$DB"
+  picks 0,1,2 -v "$v"
+done
+for s in 0 1 2 3 4 5 6 7; do
+  for offset in -0.1 0.0; do
+    python tools/drive_brake_offset.py "results/beyond/brake-noise-follow-s$s.agent.pt" \
+      g-track-1,forza,aalborg,alpine-1,wheel-1,g-track-2,e-track-3,ruudskogen,street-1 \
+      --offset "$offset"
+  done
+done > results/beyond/brake-noise-follow-brake-offset.jsonl
 torcs-lab report --experiment beyond --steps 300000 \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow \
