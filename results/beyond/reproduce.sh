@@ -354,7 +354,8 @@ picks 0,1,2,3,4,5 -v brake-recipe-no-noise-floor \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise
 # the lap-time goal on the brake recipe (2026-12-25 afternoon, Zen 3, beside runs 207-209):
 # a lap of its fastest seed against berniw; discount 0.98 (runs 239-241), the steering limit
-# (242-244), zero-mean brake exploration (245-247), a steering cost (248-250); and the
+# (242-244), zero-mean brake exploration (245-247, cancelled at 76,000-88,000 steps with
+# `torcs-lab cancel`: two seeds had never lapped), a steering cost (248-250); and the
 # recipe's eight agents driven with 0.1 taken off their brake (its training noise's mean)
 torcs-lab lap --agent results/beyond/brake-noise-follow-s2.agent.pt --track g-track-1 --vs berniw \
   --db "$DB" -o results/beyond/lap-brake-noise-follow-s2-g-track-1.png
