@@ -364,7 +364,7 @@ for v in brake-recipe-gamma-98 brake-recipe-steer-limit brake-recipe-brake-mu-0 
   torcs-lab run beyond --variant "$v" --seeds 0,1,2 --workers 3 --db "$DB"
   picks 0,1,2 -v "$v"
 done
-torcs-lab report --experiment beyond --steps 300000 \
+torcs-lab report --experiment beyond --steps 300000 --seeds 0,1,2 \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise \
   -v brake-recipe-gamma-98 -v brake-recipe-steer-limit -v brake-recipe-steer-cost \
   --name beyond-lap-time --db "$DB" --out-dir results/beyond

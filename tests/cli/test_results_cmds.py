@@ -173,6 +173,14 @@ def test_report_draws_chosen_variants_under_their_own_name(filled: Path) -> None
                                           f"{figs / 'five-only.pdf'}")
     assert (figs / "five-only.png").stat().st_size > 1000 and not (figs / "figure3.png").exists()
     assert "one-track" not in res.stderr  # its runs are not missing: they are left out
+    # --seeds: only these seeds' runs (run1, the evaluated one, is seed 0's one-track run)
+    res = invoke("report", "-f", "3", "--seeds", "0", "--name", "seed-0")
+    assert table(res.stdout, "seed-0: evaluations").column("run") == ["run1"]
+    res = invoke("report", "-f", "3", "--seeds", "1", "--name", "seed-1")
+    assert "seed-1: no evaluations recorded (torcs-lab evaluate RUN)" in res.stdout
+    assert (figs / "seed-1.png").stat().st_size > 1000 and res.stderr == ""
+    res = invoke("report", "-f", "3", "--seeds", "one", code=2)
+    assert "--seeds 'one': expected integers separated by commas, e.g. 0,1,2" in res.stderr
     # the evaluation table lists the drawn runs only (run1, evaluated, is one-track's)
     assert "figure3: evaluations" not in res.stdout
     res = invoke("report", "-f", "3", "-v", "five-track", code=1)

@@ -166,3 +166,22 @@ def test_steps_keeps_one_budget_of_a_variant_run_at_several(tmp_path: Path) -> N
         assert drawn and all(budgets[i] == steps for i in drawn)
     mixed = set(figure_data(engine, "beyond", variants=["unscaled-5step"]).raw["run_id"])
     assert {budgets[i] for i in mixed} == {150_000, 300_000}  # the newest of each seed
+
+
+def test_seeds_draws_rows_over_the_same_seeds(tmp_path: Path) -> None:
+    """beyond's brake recipe (the long-named row) ran eight seeds; its lap-time rows three."""
+    import shutil
+
+    shutil.copy(Path(__file__).parents[2] / "results" / "beyond" / "torcs-lab.db",
+                tmp_path / "beyond.db")
+    engine = db.open_engine(f"sqlite:///{tmp_path / 'beyond.db'}")
+    recipe = ("unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-"
+              "brake-noise")
+    rows = [recipe, "brake-recipe-steer-cost"]
+    every = figure_data(engine, "beyond", variants=rows, steps=300_000)
+    assert set(every.raw.loc[every.raw["variant"] == recipe, "seed"]) == set(range(8))
+    fd = figure_data(engine, "beyond", variants=rows, steps=300_000, seeds=[0, 1, 2],
+                     expected=[(recipe, s) for s in range(8)])
+    assert {v: set(g["seed"]) for v, g in fd.raw.groupby("variant")} == {
+        recipe: {0, 1, 2}, "brake-recipe-steer-cost": {0, 1, 2}}
+    assert fd.missing == []  # the expected seeds 3-7 are left out, not missing

@@ -369,6 +369,10 @@ def report_cmd(
         None, "--steps", min=1, metavar="N",
         help="Only runs of this step budget (default: the newest run of each variant and "
              "seed, whatever its budget)."),
+    seeds: str = typer.Option(
+        None, "--seeds", metavar="SEEDS",
+        help="Only runs of these seeds, e.g. 0,1,2 (default: every seed), so that variants "
+             "with more seeds than others are drawn over the same ones."),
     experiments: Path = experiments_option(),
     db: str = db_option(),
 ) -> None:
@@ -388,6 +392,7 @@ def report_cmd(
     if name is not None and (not name.strip() or "/" in name or name.startswith(".")):
         raise fail(f"--name {name!r}: a file name without folders or extension, e.g. "
                    "beyond-ablation")
+    seed_list = parse_seeds(seeds)
     outlines = None
     if experiments.exists():
         outlines = load_experiments_file(experiments, check_tracks=False).outlines()
@@ -403,7 +408,8 @@ def report_cmd(
                 warnings.simplefilter("ignore")
                 rep = figure_for(engine, target.experiment, outline=target.outline,
                                  figure=target.figure, x=x, window=window, out_dir=out_dir,
-                                 variants=variants or None, name=name, steps=steps)
+                                 variants=variants or None, name=name, steps=steps,
+                                 seeds=seed_list)
         except ValueError as ex:
             warn(str(ex))
             failures += 1

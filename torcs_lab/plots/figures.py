@@ -132,13 +132,16 @@ def figure_data(
     stacked: bool = False,
     variants: Sequence[str] | None = None,
     steps: int | None = None,
+    seeds: Sequence[int] | None = None,
 ) -> FigureData:
     """The data of ``experiment``'s figure: per (variant, seed) the newest run with
     episodes (preferring done ones; ``selection.choose_runs``). ``expected`` (variant, seed)
     pairs, from experiments.toml, are checked: those without a done run are listed in
     ``missing`` (``selection.missing_runs``). ``variants``: only these, in this order (a
     name neither ``expected`` nor the database knows raises ``ValueError``). ``steps``:
-    only runs of this step budget, so that a row is not a mix of budgets."""
+    only runs of this step budget, so that a row is not a mix of budgets. ``seeds``: only
+    runs (and expected runs) of these seeds, so that rows with more seeds than others are
+    drawn over the same ones."""
     labels = labels or {}
     with Session(engine) as s:
         rows = s.execute(
@@ -149,6 +152,9 @@ def figure_data(
         ).all()
     if steps is not None:
         rows = [r for r in rows if r.steps == steps]
+    if seeds is not None:
+        rows = [r for r in rows if r.seed in seeds]
+        expected = [e for e in expected or [] if e[1] in seeds]
     if variants is not None:
         known = list(dict.fromkeys([v for v, _ in expected or []] + [r.variant for r in rows]))
         unknown = [v for v in variants if v not in known]

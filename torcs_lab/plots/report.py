@@ -59,13 +59,15 @@ def figure_for(
     variants: Sequence[str] | None = None,
     name: str | None = None,
     steps: int | None = None,
+    seeds: Sequence[int] | None = None,
 ) -> Report:
     """Draw and save the figure of ``experiment`` (the paper's Figure ``figure`` if set).
 
     ``outline`` (from the experiments file) gives the variant labels, the description and
     the runs to expect; without it no run can be reported missing. ``variants``: draw only
     these (in this order). ``name``: the files' stem (default ``figureN``, or the
-    experiment's name). ``steps``: only runs of this step budget.
+    experiment's name). ``steps``: only runs of this step budget; ``seeds``: only these
+    seeds.
     """
     spec = FIGURES.get(figure) if figure is not None else None
     description = outline.description if outline is not None else ""
@@ -84,6 +86,7 @@ def figure_for(
         stacked=stacked,
         variants=variants,
         steps=steps,
+        seeds=seeds,
     )
     stem = name or stem
     below = None
