@@ -8,9 +8,11 @@ floor 1.0) shifts every training action by mu, and 5-step returns value each sto
 with the next four noisy ones, so the actor asks for the brake that, shifted by mu, does
 best; driven without noise it brakes |mu| more than it trained with. This drives the
 deterministic policy with ``offset`` added to its brake (clipped at 0), one JSON line per
-track as ``torcs-lab drive --json`` prints (plus ``brake_offset``), for the lap times
-beside the plain drive's (docs/agent.md, "The noise's mean is part of what the agent
-learns"). An analysis tool, not a way to drive: the fix is a zero-mean noise in training.
+track (agent, track, brake_offset, and laps, lap_times_s, distance_m, end as ``torcs-lab
+drive --json`` names them), for the lap times beside the plain drive's (docs/agent.md,
+"The noise's mean is part of what the agent learns"). An analysis tool, not a way to
+drive (a zero-mean brake noise in training stopped two of three seeds learning to drive,
+runs 245-247).
 """
 
 from __future__ import annotations
@@ -19,9 +21,10 @@ import argparse
 import json
 from pathlib import Path
 
+from torcs_lab.common.control import ACTION_NAMES
 from torcs_lab.training.agent_file import drive_agent, load_driver
 
-BRAKE = 2  # the brake's place in the paper's action (steer, accel, brake)
+BRAKE = ACTION_NAMES.index("brake")  # in the paper's action layout (separate pedals)
 
 
 def main() -> int:
