@@ -446,3 +446,12 @@ for a in one-pedal-demo-s0 unscaled-one-pedal-s2 unscaled-one-pedal-300k-s2 \
 done
 # the final recipe: each seed's eval-best agent, and its drive on those 11 tracks
 unnamed_drives eval-best run73:final-recipe-s0 run74:final-recipe-s1 run75:final-recipe-s2
+# the lap time from the learner's side (2026-12-25, runs 251-259)
+for v in brake-recipe-batch-64 brake-recipe-3step brake-recipe-actor-lr-3e-4; do
+  torcs-lab run beyond --variant "$v" --seeds 0,1,2 --workers 3 --db "$DB"
+  picks 0,1,2 -v "$v"
+done
+torcs-lab report --experiment beyond --steps 300000 --seeds 0,1,2 \
+  -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise \
+  -v brake-recipe-batch-64 -v brake-recipe-3step -v brake-recipe-actor-lr-3e-4 \
+  --name beyond-learner --db "$DB" --out-dir results/beyond
