@@ -13,6 +13,7 @@ from torcs_lab.common.control import steer_scale
 from torcs_lab.training import checkpoints as ckpt
 from torcs_lab.training.agent_file import AgentFileError, drive_agent, export_agent, load_driver
 from torcs_lab.training.context import LocalRunContext
+from torcs_lab.training.evaluate import evaluate_checkpoint
 from torcs_lab.training.parts import make_observation_builder
 from torcs_lab.training.trainer import DDPGTrainer
 
@@ -42,12 +43,18 @@ def test_export_is_small_and_drives_like_the_checkpoint(torcs_robot: None, train
     assert driver.meta.sensors["mask"] == "odd" and driver.builder.dim == 15
     agent = DDPGAgent.load(checkpoint)
     x = np.random.default_rng(0).standard_normal(15).astype(np.float32)
-    # the same weights; the agent may act through the native update's own kernels
-    np.testing.assert_allclose(driver.act(x), agent.act(x, explore=False), rtol=1e-5, atol=1e-6)
+    # the same weights through the same torch forward, to the bit (the native backend's
+    # forward rounds differently: a lap driven by either diverges within seconds)
+    low, high = agent.action_low, agent.action_high
+    np.testing.assert_array_equal(np.clip(driver.act(x), low, high), agent.act(x, explore=False))
     # a checkpoint drives too when the run's config says how it observes
     assert load_driver(checkpoint, cfg).builder.dim == make_observation_builder(cfg).dim
     report = drive_agent(driver, "g-track-2", 1, builtin=("berniw", 53.4))
     assert report.track == "g-track-2" and report.distance_m >= 0 and report.agent == "test run"
+    # and the drive repeats the evaluation the trainer makes of the same checkpoint
+    (evaluation,) = evaluate_checkpoint(cfg, checkpoint, ["g-track-2"], 1)
+    assert (evaluation.record.distance_before_offroad_m, evaluation.end) == \
+        (report.distance_m, report.end)
     assert report.builtin_ratio is None or report.builtin_ratio > 0
     assert report.end in ("laps_done", "off_road", "turned", "stalled", "time_cap", "race_end")
 

@@ -295,13 +295,19 @@ class DDPGAgent:
         ``explore=True`` adds action noise (OU/Gaussian, advancing the process) or uses the
         perturbed actor (parameter noise); ``explore=False`` is the deterministic policy.
         Waits for a background update first (:meth:`settle`).
+
+        The deterministic policy always runs through the torch module, as an agent file's
+        :class:`~torcs_lab.training.agent_file.Driver` does: the native backend's forward
+        rounds differently, and a lap driven by either diverges from the other within
+        seconds, so evaluations during training would not repeat on ``torcs-lab drive``.
+        Exploring acts (every training step) take the native forward where there is one.
         """
         if self._in_flight:
             self.settle()
         x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32)).reshape(1, self.obs_dim)
         net = self._perturbed if (explore and self._perturbed is not None) else \
             self.actor if explore else self.policy
-        flat = self._act_flat.get(id(net))
+        flat = self._act_flat.get(id(net)) if explore else None
         if flat is not None:  # the native backend: one call instead of ~10 torch ops
             a = self._fused.actor_forward_native(flat, x)[0].numpy()  # type: ignore[union-attr]
         else:
