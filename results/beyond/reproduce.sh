@@ -455,3 +455,5 @@ torcs-lab report --experiment beyond --steps 300000 --seeds 0,1,2 \
   -v unscaled-5step-invert-random-start-gamma-985-noise-floor-crash-replay-follow-brake-noise \
   -v brake-recipe-batch-64 -v brake-recipe-3step -v brake-recipe-actor-lr-3e-4 \
   --name beyond-learner --db "$DB" --out-dir results/beyond
+torcs-lab run beyond --variant brake-recipe-actor-lr-3e-4 --seeds 3,4,5 --workers 3 --db "$DB"
+picks 0,1,2,3,4,5 -v brake-recipe-actor-lr-3e-4
