@@ -227,7 +227,8 @@ class DDPGAgent:
             self._scratch = copy.deepcopy(self.actor).requires_grad_(False).eval()
             self.param_noise.perturb(self.actor, self._perturbed, self._gen)
 
-        # acting through the native backend: the flat parameters of each actor it may use
+        # exploring through the native backend: the flat parameters of each actor it may
+        # explore with (the deterministic policy runs through torch, see act)
         self._act_flat: dict[int, torch.Tensor] = {}
         if self._fused is not None and self._fused.backend == "native":
             self._act_flat[id(self.actor)] = self._fused.actor_flat
@@ -240,9 +241,6 @@ class DDPGAgent:
         self._average_pairs: tuple[list[torch.Tensor], list[torch.Tensor]] = ([], [])
         if cfg.actor_average_updates > 0:
             self.actor_average = copy.deepcopy(self.actor).requires_grad_(False).eval()
-            average_flat = flatten_parameters(self.actor_average)[0]
-            if self._act_flat:
-                self._act_flat[id(self.actor_average)] = average_flat
             # parameters and float buffers (batch norm's running statistics) alike
             self._average_pairs = (
                 [t for t in self.actor_average.state_dict(keep_vars=True).values()
